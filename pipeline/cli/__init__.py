@@ -1,0 +1,61 @@
+"""The ``ganhead`` command. Each sub-command group lives in its own module here.
+
+Exit codes: 0 success; 1 the work ran but something failed; 2 bad usage or bad input. User
+errors print one line (file, field, what was expected); ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from pipeline.cli import config_cmd, head
+from pipeline.cli._common import state
+from pipeline.errors import UserError, WorkFailed
+
+app = typer.Typer(
+    name="ganhead",
+    help="GANHead head avatars to production assets: sample or fit, build, export USD/glTF, validate.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors.")) -> None:
+    state.debug = debug
+
+
+app.add_typer(config_cmd.app, name="config")
+app.add_typer(head.app, name="head")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the process exit code."""
+    debug = "--debug" in (argv if argv is not None else sys.argv[1:])
+    try:
+        app(args=argv, standalone_mode=False)
+    except (UserError, WorkFailed) as err:
+        if debug:
+            raise
+        typer.echo(f"error: {err.message}", err=True)
+        return err.exit_code
+    except typer.Exit as ex:
+        return int(ex.exit_code or 0)
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("aborted", err=True)
+        return 130
+    except typer.TyperException as err:
+        # click's usage errors (vendored by typer): unknown command, bad option value, ...
+        show = getattr(err, "show", None)
+        if show is None:
+            raise
+        show()
+        return int(getattr(err, "exit_code", 2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,291 @@
+"""The batch-job configuration (``config.yaml``): the single definition of every setting.
+
+``schemas/config.schema.json`` is generated from these models (``ganhead config schema``), so
+editors can complete and check config files. Unknown keys are errors. YAML is read with
+``yaml.safe_load`` only; the config never names Python classes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from pipeline.errors import UserError
+
+SCHEMA_PATH = Path("schemas") / "config.schema.json"  # relative to the repository root
+
+
+class ConfigFieldError(ValueError):
+    """A validation error that points below the field it was raised on (e.g. a list index)."""
+
+    def __init__(self, subpath: str, message: str) -> None:
+        super().__init__(message)
+        self.subpath = subpath
+        self.message = message
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+class BatchSettings(_Section):
+    """How many avatars to make and how they are named."""
+
+    count: int = Field(8, ge=1, le=100_000, description="Number of avatars to sample.")
+    seed: int = Field(0, ge=0, description="Batch seed; each avatar's seed is derived from it and its index.")
+    id_prefix: str = Field(
+        "avatar",
+        pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$",
+        description="Prefix of avatar ids (letters, digits, underscore; it becomes file and USD prim names).",
+    )
+
+
+class ModelSettings(_Section):
+    """Which head model and checkpoint to use."""
+
+    head_model: Path | None = Field(
+        None,
+        description="FLAME-layout head model (.pkl or .npz); empty: $FLAME_MODEL_PATH, then the embedded one.",
+    )
+    checkpoint: Path | None = Field(
+        None, description="GANHead checkpoint (.safetensors); empty: the embedded one."
+    )
+
+
+class SourceSettings(_Section):
+    """Where each avatar comes from."""
+
+    mode: Literal["sample", "fit", "head"] = Field(
+        "sample",
+        description="sample: new avatars from the model; fit: fit the scans below; head: the head model.",
+    )
+    scans: list[Path] = Field(default_factory=list, description="Scan files or folders to fit (mode: fit).")
+    truncation: float = Field(
+        0.7, gt=0.0, le=2.0, description="Diversity factor: scales the latent distribution when sampling."
+    )
+
+    @model_validator(mode="after")
+    def _scans_for_fit(self) -> SourceSettings:
+        if self.mode == "fit" and not self.scans:
+            raise ConfigFieldError("scans", "mode 'fit' needs at least one scan")
+        return self
+
+
+class ExtractSettings(_Section):
+    """Canonical mesh extraction (MISE + marching cubes)."""
+
+    resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis.")
+    mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE grid resolution per axis.")
+
+    @model_validator(mode="after")
+    def _start_below_final(self) -> ExtractSettings:
+        if self.mise_start > self.resolution:
+            raise ConfigFieldError(
+                "mise_start",
+                f"must not exceed extract.resolution (got {self.mise_start} > {self.resolution})",
+            )
+        return self
+
+
+def _strictly_decreasing(values: list[int], name: str) -> list[int]:
+    for i in range(1, len(values)):
+        if values[i] >= values[i - 1]:
+            raise ConfigFieldError(
+                f"[{i}]",
+                f"must be smaller than {name}[{i - 1}] (got {values[i]} >= {values[i - 1]})",
+            )
+    return values
+
+
+class LodSettings(_Section):
+    """Levels of detail: triangle budgets, finest first."""
+
+    faces: list[int] = Field(
+        default_factory=lambda: [30000, 10000, 3000, 800],
+        min_length=1,
+        max_length=8,
+        description="Triangle budget per LOD, strictly decreasing (lod0 first).",
+    )
+
+    @field_validator("faces")
+    @classmethod
+    def _decreasing(cls, v: list[int]) -> list[int]:
+        for i, n in enumerate(v):
+            if n < 16:
+                raise ConfigFieldError(f"[{i}]", f"must be at least 16 triangles (got {n})")
+        return _strictly_decreasing(v, "lod.faces")
+
+
+class BakeSettings(_Section):
+    """Texture baking."""
+
+    texture_sizes: list[int] = Field(
+        default_factory=lambda: [2048, 1024, 512, 256],
+        min_length=1,
+        max_length=8,
+        description="Texture size in pixels per LOD (a power of two), one per lod.faces entry.",
+    )
+    format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format.")
+    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, in pixels.")
+
+    @field_validator("texture_sizes")
+    @classmethod
+    def _powers_of_two(cls, v: list[int]) -> list[int]:
+        for i, n in enumerate(v):
+            if n < 16 or n > 8192 or n & (n - 1):
+                raise ConfigFieldError(f"[{i}]", f"must be a power of two between 16 and 8192 (got {n})")
+        return v
+
+
+class UsdExportSettings(_Section):
+    """USD output."""
+
+    format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format of the asset.")
+    blendshape_weights: Literal["split", "signed"] = Field(
+        "split",
+        description="split: each signed FLAME shape becomes _pos/_neg shapes with weights in [0, 1] "
+        "(DCC-safe); "
+        "signed: one shape with signed weights.",
+    )
+
+
+class ExportSettings(_Section):
+    """Asset files to write."""
+
+    usd: UsdExportSettings = Field(default_factory=UsdExportSettings, description="USD output.")
+    gltf: bool = Field(True, description="Also write a glTF 2.0 binary (.glb) for engines.")
+
+
+class PreviewSettings(_Section):
+    """Thumbnails and the contact sheet."""
+
+    enabled: bool = Field(True, description="Render a thumbnail per avatar and a contact sheet.")
+    size: int = Field(256, ge=64, le=2048, description="Thumbnail size in pixels.")
+
+
+class ExecutorSettings(_Section):
+    """Where the work runs."""
+
+    kind: Literal["local", "ray"] = Field("local", description="local process pool, or Ray (extra 'ray').")
+    workers: int | None = Field(
+        None, ge=1, le=512, description="Parallel workers; empty: the number of cores."
+    )
+
+
+class Config(_Section):
+    """A ganhead batch job."""
+
+    batch: BatchSettings = Field(default_factory=BatchSettings, description="Avatars to make.")
+    model: ModelSettings = Field(default_factory=ModelSettings, description="Head model and checkpoint.")
+    source: SourceSettings = Field(default_factory=SourceSettings, description="Sample or fit.")
+    extract: ExtractSettings = Field(default_factory=ExtractSettings, description="Mesh extraction.")
+    lod: LodSettings = Field(default_factory=LodSettings, description="Levels of detail.")
+    bake: BakeSettings = Field(default_factory=BakeSettings, description="Texture baking.")
+    export: ExportSettings = Field(default_factory=ExportSettings, description="Asset files.")
+    preview: PreviewSettings = Field(default_factory=PreviewSettings, description="Previews.")
+    executor: ExecutorSettings = Field(default_factory=ExecutorSettings, description="Execution.")
+
+    @model_validator(mode="after")
+    def _one_texture_size_per_lod(self) -> Config:
+        n_lod, n_tex = len(self.lod.faces), len(self.bake.texture_sizes)
+        if n_lod != n_tex:
+            raise ConfigFieldError(
+                "bake.texture_sizes",
+                f"needs one size per LOD: lod.faces has {n_lod} entries, bake.texture_sizes has {n_tex}",
+            )
+        return self
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _join(path: str, sub: str) -> str:
+    if not path:
+        return sub
+    return path + sub if sub.startswith("[") else f"{path}.{sub}"
+
+
+def format_validation_error(source: str, err: ValidationError) -> str:
+    """The first error as one line: ``FILE: key.path[i]: problem``."""
+    first = err.errors()[0]
+    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    path = _format_loc(loc)
+    cause = first.get("ctx", {}).get("error")
+    if isinstance(cause, ConfigFieldError):
+        return f"{source}: {_join(path, cause.subpath)}: {cause.message}"
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        message = "unknown key"
+    elif kind == "missing":
+        message = "required key is missing"
+    else:
+        message = first["msg"].removeprefix("Value error, ")
+        if "input" in first and kind not in ("model_type", "dict_type"):
+            message += f" (got {first['input']!r})"
+    more = len(err.errors()) - 1
+    suffix = f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+    return f"{source}: {path or '<root>'}: {message}{suffix}"
+
+
+def config_from_dict(data: Any, source: str = "config") -> Config:
+    """Validate a parsed YAML document. Raises `UserError` with one line naming the key path."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise UserError(f"{source}: <root>: expected a mapping of sections, got {type(data).__name__}")
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise UserError(format_validation_error(source, err)) from err
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read and validate a config file; ``None`` gives the defaults.
+
+    Raises:
+        UserError: the file is missing, is not YAML, or has a bad key (one line: file, key path, problem).
+    """
+    if path is None:
+        return Config()
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err)
+        raise UserError(f"{path}: {where}not valid YAML ({problem})") from err
+    except UnicodeDecodeError as err:
+        raise UserError(f"{path}: not a UTF-8 text file") from err
+    return config_from_dict(data, str(path))
+
+
+def config_schema() -> dict[str, Any]:
+    """The JSON schema of `Config` (what ``schemas/config.schema.json`` holds)."""
+    schema = Config.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "ganhead-pipeline config"
+    return schema
+
+
+def schema_text() -> str:
+    """The schema file's exact text (sorted keys, 2-space indent, trailing newline)."""
+    return json.dumps(config_schema(), indent=2, sort_keys=True) + "\n"
+
+
+def effective_yaml(config: Config) -> str:
+    """The effective settings (defaults filled in) as YAML."""
+    return yaml.safe_dump(json.loads(config.model_dump_json()), sort_keys=False)
