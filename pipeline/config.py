@@ -51,9 +51,7 @@ class ModelSettings(_Section):
         None,
         description="FLAME-layout head model (.pkl or .npz); empty: $FLAME_MODEL_PATH, then the embedded one.",
     )
-    checkpoint: Path | None = Field(
-        None, description="GANHead checkpoint (.safetensors); empty: the embedded one."
-    )
+    checkpoint: Path | None = Field(None, description="GANHead checkpoint (.safetensors); empty: the embedded one.")
 
 
 class SourceSettings(_Section):
@@ -171,9 +169,7 @@ class ExecutorSettings(_Section):
     """Where the work runs."""
 
     kind: Literal["local", "ray"] = Field("local", description="local process pool, or Ray (extra 'ray').")
-    workers: int | None = Field(
-        None, ge=1, le=512, description="Parallel workers; empty: the number of cores."
-    )
+    workers: int | None = Field(None, ge=1, le=512, description="Parallel workers; empty: the number of cores.")
 
 
 class Config(_Section):

@@ -17,12 +17,8 @@ FLAME_MODEL_HELP = "Head model (.pkl FLAME or .npz); default: $FLAME_MODEL_PATH,
 @app.command("export")
 def export(
     out: Path = typer.Option(..., "--out", help="Output file: .ply, .obj or .usda."),
-    betas_seed: int | None = typer.Option(
-        None, "--betas-seed", help="Seed of a random identity β ~ N(0, I)."
-    ),
-    expression_seed: int | None = typer.Option(
-        None, "--expression-seed", help="Seed of a random ψ ~ N(0, I)."
-    ),
+    betas_seed: int | None = typer.Option(None, "--betas-seed", help="Seed of a random identity β ~ N(0, I)."),
+    expression_seed: int | None = typer.Option(None, "--expression-seed", help="Seed of a random ψ ~ N(0, I)."),
     jaw: float = typer.Option(0.0, "--jaw", help="Jaw opening in radians (0.3 ≈ 17°)."),
     flame_model: Path | None = typer.Option(None, "--flame-model", help=FLAME_MODEL_HELP),
 ) -> None:
@@ -46,9 +42,7 @@ def export(
         write_static_usd(out, vertices, model.faces, colors, prim_name="Head")
     else:
         write_mesh(out, vertices, model.faces, colors)
-    console.print(
-        f"wrote {out} ({model.n_vertices} vertices, {len(model.faces)} faces, model {model.source})"
-    )
+    console.print(f"wrote {out} ({model.n_vertices} vertices, {len(model.faces)} faces, model {model.source})")
 
 
 @app.command("sheet")

@@ -100,9 +100,7 @@ class HeadModel:
             "posedirs": self.posedirs,
             "J_regressor": self.j_regressor,
             "weights": self.weights,
-            "kintree_table": np.stack(
-                [np.where(self.parents < 0, 2**32 - 1, self.parents), np.arange(N_JOINTS)]
-            ),
+            "kintree_table": np.stack([np.where(self.parents < 0, 2**32 - 1, self.parents), np.arange(N_JOINTS)]),
             "metadata": np.array(json.dumps(self.metadata, sort_keys=True)),
         }
         optional = {

@@ -11,9 +11,7 @@ import trimesh
 
 from pipeline.model.head_model import HeadModel
 
-JOINTS = np.array(
-    [[0.0, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.09, 0.03], [0.03, 0.13, 0.07], [-0.03, 0.13, 0.07]]
-)
+JOINTS = np.array([[0.0, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.09, 0.03], [0.03, 0.13, 0.07], [-0.03, 0.13, 0.07]])
 
 
 def tiny_head_model(subdivisions: int = 2, seed: int = 0) -> HeadModel:

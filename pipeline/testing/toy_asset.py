@@ -26,9 +26,7 @@ from pipeline.asset import (
 )
 
 # Joint positions in metres, asset frame: neck base at the origin, head above, jaw forward-down.
-TOY_JOINTS = np.array(
-    [[0.0, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.09, 0.03], [0.032, 0.13, 0.07], [-0.032, 0.13, 0.07]]
-)
+TOY_JOINTS = np.array([[0.0, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.09, 0.03], [0.032, 0.13, 0.07], [-0.032, 0.13, 0.07]])
 
 
 def _translation(t: np.ndarray) -> np.ndarray:
@@ -82,9 +80,7 @@ def toy_lod(name: str, subdivisions: int, texture_dir: Path, n_expression: int =
     uvs = np.clip(np.stack([u, v], axis=1), 0.0, 1.0).astype(np.float32)
     ji, jw = _skin_weights(points)
     shapes = [
-        _bump_shape(
-            points, f"exp_{k:02d}", (0.03 * (k - 1), 0.07, 0.1), (0.0, 0.004, 0.002), 0.03, "expression"
-        )
+        _bump_shape(points, f"exp_{k:02d}", (0.03 * (k - 1), 0.07, 0.1), (0.0, 0.004, 0.002), 0.03, "expression")
         for k in range(n_expression)
     ]
     shapes.append(_bump_shape(points, "pose_00", (0.0, 0.05, 0.09), (0.0, -0.003, 0.0), 0.03, "pose"))
@@ -120,9 +116,7 @@ def toy_rig_maps(n_expression: int = 50) -> RigMaps:
     return RigMaps(ARKIT_NAMES, to_expr, to_pose)
 
 
-def toy_asset(
-    texture_dir: Path, asset_id: str = "toy", lod_subdivisions: tuple[int, ...] = (3, 2)
-) -> AvatarAsset:
+def toy_asset(texture_dir: Path, asset_id: str = "toy", lod_subdivisions: tuple[int, ...] = (3, 2)) -> AvatarAsset:
     """A complete toy asset with one LOD per entry of ``lod_subdivisions`` (finest first)."""
     lods = [toy_lod(f"lod{i}", s, Path(texture_dir)) for i, s in enumerate(lod_subdivisions)]
     return AvatarAsset(

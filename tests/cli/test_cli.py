@@ -21,9 +21,7 @@ def test_unknown_command_is_usage_error(capsys):
 
 
 def test_bad_flame_model_path_is_one_line(tmp_path, capsys):
-    code = main(
-        ["head", "export", "--out", str(tmp_path / "h.ply"), "--flame-model", str(tmp_path / "none.pkl")]
-    )
+    code = main(["head", "export", "--out", str(tmp_path / "h.ply"), "--flame-model", str(tmp_path / "none.pkl")])
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "none.pkl" in err and "not found" in err

@@ -61,9 +61,7 @@ def test_torch_lbs_matches_independent_numpy_lbs(model):
     for _ in range(4):
         betas, expression = rng.normal(0, 1, 100), rng.normal(0, 1, 50)
         pose = rng.normal(0, 0.3, 15)
-        out = layer(
-            torch.from_numpy(betas)[None], torch.from_numpy(expression)[None], torch.from_numpy(pose)[None]
-        )
+        out = layer(torch.from_numpy(betas)[None], torch.from_numpy(expression)[None], torch.from_numpy(pose)[None])
         expected = _numpy_lbs(model, betas, expression, pose)
         assert np.abs(out.vertices[0].numpy() - expected).max() < 1e-5
 

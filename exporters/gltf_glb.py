@@ -1,0 +1,197 @@
+"""A minimal glTF 2.0 binary (GLB) builder: one buffer, typed accessors, sparse accessors.
+
+The glTF JSON is kept as plain dicts; `GlbBuilder` appends numpy arrays to the single binary
+buffer (each buffer view 4-byte aligned, as the spec requires for vertex data) and records the
+matching ``bufferViews`` and ``accessors``. `GlbBuilder.write` packs header, JSON chunk and BIN
+chunk and writes the file atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+GLB_MAGIC = 0x46546C67  # "glTF"
+CHUNK_JSON = 0x4E4F534A  # "JSON"
+CHUNK_BIN = 0x004E4942  # "BIN\0"
+
+ARRAY_BUFFER = 34962
+ELEMENT_ARRAY_BUFFER = 34963
+
+_COMPONENT_TYPES: dict[np.dtype, int] = {
+    np.dtype(np.int8): 5120,
+    np.dtype(np.uint8): 5121,
+    np.dtype(np.int16): 5122,
+    np.dtype(np.uint16): 5123,
+    np.dtype(np.uint32): 5125,
+    np.dtype(np.float32): 5126,
+}
+_TYPES: dict[tuple[int, ...], str] = {
+    (): "SCALAR",
+    (2,): "VEC2",
+    (3,): "VEC3",
+    (4,): "VEC4",
+    (4, 4): "MAT4",
+}
+
+
+def _pad4(n: int) -> int:
+    return (4 - n % 4) % 4
+
+
+class GlbBuilder:
+    """Collects the glTF JSON document and its single binary buffer.
+
+    Attributes:
+        gltf: the glTF JSON document as nested dicts and lists; callers add nodes, meshes, etc.
+    """
+
+    def __init__(self, generator: str) -> None:
+        self.gltf: dict[str, Any] = {
+            "asset": {"version": "2.0", "generator": generator},
+            "buffers": [],
+            "bufferViews": [],
+            "accessors": [],
+        }
+        self._chunks: list[bytes] = []
+        self._length = 0
+
+    def _append(self, key: str, item: dict[str, Any]) -> int:
+        self.gltf.setdefault(key, []).append(item)
+        return len(self.gltf[key]) - 1
+
+    def add(self, key: str, item: dict[str, Any]) -> int:
+        """Append ``item`` to the top-level array ``key`` (``nodes``, ``meshes``, …); returns its index."""
+        return self._append(key, item)
+
+    def buffer_view(self, data: bytes, target: int | None = None, byte_stride: int | None = None) -> int:
+        """Append raw bytes as a new 4-byte aligned buffer view; returns the view index."""
+        pad = _pad4(self._length)
+        if pad:
+            self._chunks.append(b"\x00" * pad)
+            self._length += pad
+        view: dict[str, Any] = {"buffer": 0, "byteOffset": self._length, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        if byte_stride is not None:
+            view["byteStride"] = byte_stride
+        self._chunks.append(data)
+        self._length += len(data)
+        return self._append("bufferViews", view)
+
+    def accessor(
+        self,
+        array: np.ndarray,
+        *,
+        target: int | None = None,
+        bounds: bool = False,
+        normalized: bool = False,
+    ) -> int:
+        """Store ``array`` (N, *element_shape) in its own buffer view; returns the accessor index.
+
+        Args:
+            array: (N,), (N, 2|3|4) or (N, 4, 4) array of a glTF component dtype (float32,
+                uint8/16/32, int8/16). MAT4 elements are given row-major in numpy and stored
+                column-major, as glTF requires.
+            target: ``ARRAY_BUFFER`` for vertex attributes, ``ELEMENT_ARRAY_BUFFER`` for indices.
+            bounds: write per-component ``min``/``max`` (required for POSITION and animation input).
+            normalized: the accessor's ``normalized`` flag (integer data read as [0, 1]).
+        """
+        array = np.ascontiguousarray(array)
+        comp = _COMPONENT_TYPES[array.dtype]
+        element = tuple(array.shape[1:])
+        stored = np.ascontiguousarray(np.swapaxes(array, 1, 2)) if element == (4, 4) else array
+        stride = None
+        if target == ARRAY_BUFFER and element and stored.itemsize * int(np.prod(element)) % 4 == 0:
+            stride = stored.itemsize * int(np.prod(element))
+        view = self.buffer_view(stored.tobytes(), target=target, byte_stride=stride)
+        acc: dict[str, Any] = {
+            "bufferView": view,
+            "componentType": comp,
+            "count": int(array.shape[0]),
+            "type": _TYPES[element],
+        }
+        if normalized:
+            acc["normalized"] = True
+        if bounds:
+            acc.update(_bounds(array))
+        return self._append("accessors", acc)
+
+    def sparse_accessor(self, count: int, indices: np.ndarray, values: np.ndarray) -> int:
+        """A float VEC3 accessor of ``count`` zeros except ``values`` at ``indices`` (glTF sparse storage).
+
+        Args:
+            count: number of elements of the full accessor (the primitive's vertex count).
+            indices: (K,) strictly increasing vertex indices, K >= 1.
+            values: (K, 3) float32 values at those vertices.
+
+        Returns:
+            The accessor index. ``min``/``max`` cover the full (zero-filled) accessor.
+        """
+        indices = np.asarray(indices)
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        idx_dtype = np.uint16 if count <= 0xFFFF else np.uint32
+        idx_view = self.buffer_view(indices.astype(idx_dtype).tobytes())
+        val_view = self.buffer_view(values.tobytes())
+        full_min = values.min(axis=0)
+        full_max = values.max(axis=0)
+        if len(indices) < count:  # untouched vertices are zero
+            full_min = np.minimum(full_min, 0.0)
+            full_max = np.maximum(full_max, 0.0)
+        acc = {
+            "componentType": _COMPONENT_TYPES[np.dtype(np.float32)],
+            "count": int(count),
+            "type": "VEC3",
+            "min": [float(x) for x in full_min.astype(np.float32)],
+            "max": [float(x) for x in full_max.astype(np.float32)],
+            "sparse": {
+                "count": int(len(indices)),
+                "indices": {"bufferView": idx_view, "componentType": _COMPONENT_TYPES[np.dtype(idx_dtype)]},
+                "values": {"bufferView": val_view},
+            },
+        }
+        return self._append("accessors", acc)
+
+    def to_bytes(self) -> bytes:
+        """The complete GLB file: 12-byte header, JSON chunk (space padded), BIN chunk (zero padded)."""
+        binary = b"".join(self._chunks)
+        binary += b"\x00" * _pad4(len(binary))
+        doc = dict(self.gltf)
+        doc["buffers"] = [{"byteLength": len(binary)}]
+        text = json.dumps(doc, separators=(",", ":"), sort_keys=False).encode("utf-8")
+        text += b" " * _pad4(len(text))
+        total = 12 + 8 + len(text) + 8 + len(binary)
+        out = bytearray(struct.pack("<III", GLB_MAGIC, 2, total))
+        out += struct.pack("<II", len(text), CHUNK_JSON) + text
+        out += struct.pack("<II", len(binary), CHUNK_BIN) + binary
+        return bytes(out)
+
+    def write(self, path: Path) -> Path:
+        """Write the GLB to ``path`` atomically (temporary file in the same folder, then rename)."""
+        path = Path(path)
+        data = self.to_bytes()
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+        # os.open with 0o666 honours the umask (mkstemp would leave the file private, 0o600)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+
+def _bounds(array: np.ndarray) -> dict[str, list[float] | list[int]]:
+    flat = array.reshape(array.shape[0], -1)
+    lo, hi = flat.min(axis=0), flat.max(axis=0)
+    if np.issubdtype(array.dtype, np.floating):
+        return {"min": [float(x) for x in lo], "max": [float(x) for x in hi]}
+    return {"min": [int(x) for x in lo], "max": [int(x) for x in hi]}

@@ -1,0 +1,105 @@
+"""Copy and convert texture maps with OpenImageIO, written atomically.
+
+The default deliverable is an 8-bit PNG (what usdz, ARKit and glTF consumers read); 16-bit PNG
+and EXR are available for plain USD. Pixels are copied as stored (no colour conversion): the
+colour space is declared by the consumer (USD ``sourceColorSpace``), not by the file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+
+from pipeline.errors import UserError
+
+_FORMATS = {8: oiio.UINT8, 16: oiio.UINT16}
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Pixels of an image file.
+
+    Args:
+        path: any format OpenImageIO reads.
+
+    Returns:
+        (H, W, C) float32 in [0, 1] for integer files (EXR values as stored), row 0 at the top.
+    """
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise UserError(f"{path}: cannot read texture ({oiio.geterror() or 'unknown image format'})")
+    try:
+        pixels = inp.read_image(oiio.FLOAT)
+    finally:
+        inp.close()
+    if pixels is None:
+        raise UserError(f"{path}: cannot read texture pixels ({oiio.geterror()})")
+    pixels = np.asarray(pixels, dtype=np.float32)
+    return pixels[..., None] if pixels.ndim == 2 else pixels
+
+
+def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8) -> Path:
+    """Write pixels atomically (temporary name in the same folder, then rename).
+
+    Args:
+        pixels: (H, W, C) float in [0, 1] (clipped for integer files), row 0 at the top.
+        dst: target file; the extension picks the format (``.png``, ``.exr``, ``.tif`` …).
+        bit_depth: 8 or 16 for integer formats; ignored for ``.exr`` (half float).
+
+    Returns:
+        ``dst``.
+    """
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    data = np.asarray(pixels, dtype=np.float32)
+    if data.ndim == 2:
+        data = data[..., None]
+    height, width, channels = data.shape
+    if dst.suffix.lower() == ".exr":
+        fmt, buf = oiio.HALF, data
+    else:
+        if bit_depth not in _FORMATS:
+            raise UserError(f"{dst}: bit_depth: expected 8 or 16, got {bit_depth}")
+        fmt = _FORMATS[bit_depth]
+        top = 255.0 if bit_depth == 8 else 65535.0
+        buf = np.round(np.clip(data, 0.0, 1.0) * top).astype(np.uint8 if bit_depth == 8 else np.uint16)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dst.stem}.", suffix=dst.suffix, dir=dst.parent)
+    os.close(fd)
+    os.unlink(tmp)  # reserve a unique name; the writer creates the file with the usual permissions
+    try:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise UserError(f"{dst}: no image writer for {dst.suffix!r} ({oiio.geterror()})")
+        spec = oiio.ImageSpec(width, height, channels, fmt)
+        if dst.suffix.lower() == ".exr":
+            spec.attribute("compression", "zip")
+        if not out.open(tmp, spec) or not out.write_image(buf):
+            err = out.geterror()
+            out.close()
+            raise OSError(f"{dst}: writing failed: {err}")
+        out.close()
+        os.replace(tmp, dst)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return dst
+
+
+def copy_texture(src: Path, dst: Path, bit_depth: int = 8) -> Path:
+    """Read ``src`` with OpenImageIO and write it as ``dst`` (default 8-bit PNG).
+
+    Args:
+        src: the source texture file.
+        dst: target file; its extension picks the format.
+        bit_depth: 8 or 16 for integer formats.
+
+    Returns:
+        ``dst``.
+    """
+    src = Path(src)
+    if not src.is_file():
+        raise UserError(f"{src}: texture file not found")
+    return write_image(read_image(src), dst, bit_depth)

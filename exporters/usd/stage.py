@@ -1,0 +1,293 @@
+"""Assemble the USD asset of an `AvatarAsset` and save it atomically as .usdc, .usda or .usdz.
+
+Layout (the contract with ``ganhead validate`` and the DCC importers)::
+
+    /<AssetId>                 SkelRoot, defaultPrim, kind=component, assetInfo, GanheadAvatarAPI,
+                               variantSet LOD = lod0..lodN (each holds Geom and Looks)
+      /Skel                    Skeleton (+ SkelBindingAPI and skel:animationSource when animated)
+        /Anim                  SkelAnimation (only when animated)
+      /Geom/Head               Mesh + SkelBindingAPI + MaterialBindingAPI, child BlendShapes
+      /Looks/Skin              Material: UsdPreviewSurface + albedo + normal textures
+
+Textures are written next to the layer as ``textures/<lod>_<role>.png`` and referenced as
+``./textures/<lod>_<role>.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from pxr import Kind, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils
+
+from exporters.textures import copy_texture
+from exporters.usd import anim as usd_anim
+from exporters.usd import metadata
+from exporters.usd.blendshape_split import WEIGHT_MODES, ExportShape, export_shapes, split_scales
+from exporters.usd.lod_variants import author_lod_variants
+from exporters.usd.material import bind_material, define_skin_material
+from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
+from pipeline.animation.sequence import FlameSequence
+from pipeline.asset import AvatarAsset, LodMesh
+from pipeline.errors import UserError
+
+FORMATS = ("usdc", "usda", "usdz")
+TEXTURE_ROLES = ("albedo", "normal")
+ASSET_VERSION = "1"
+
+
+def resolve_format(path: Path, fmt: str | None) -> str:
+    """The file format from ``fmt`` or the extension (``.usd`` → usdc)."""
+    suffix = path.suffix.lower().lstrip(".")
+    if fmt is None:
+        if suffix == "usd":
+            return "usdc"
+        if suffix in FORMATS:
+            return suffix
+        raise UserError(f"{path}: unknown USD extension {path.suffix!r}: expected .usd, .usdc, .usda or .usdz")
+    if fmt not in FORMATS:
+        raise UserError(f"{path}: fmt: expected one of {FORMATS}, got {fmt!r}")
+    if suffix != fmt and not (suffix == "usd" and fmt in ("usdc", "usda")):
+        raise UserError(f"{path}: extension {path.suffix!r} does not match fmt={fmt!r}")
+    return fmt
+
+
+def _check_lod(asset_id: str, i: int, lod: LodMesh, n_joints: int) -> None:
+    where = f"asset {asset_id}: lods[{i}] ({lod.name})"
+    v = lod.points.shape[0] if lod.points.ndim == 2 else -1
+
+    def need(ok: bool, field: str, expected: str, got: object) -> None:
+        if not ok:
+            raise UserError(f"{where}.{field}: expected {expected}, got {got}")
+
+    need(lod.points.ndim == 2 and lod.points.shape[1] == 3 and v > 0, "points", "(V, 3) floats", lod.points.shape)
+    need(bool(np.isfinite(lod.points).all()), "points", "finite values", "NaN/Inf")
+    need(lod.faces.ndim == 2 and lod.faces.shape[1] == 3, "faces", "(F, 3) triangles", lod.faces.shape)
+    need(
+        lod.faces.size == 0 or (lod.faces.min() >= 0 and lod.faces.max() < v), "faces", f"indices < {v}", "out of range"
+    )
+    need(lod.uv_faces.shape == lod.faces.shape, "uv_faces", f"shape {lod.faces.shape}", lod.uv_faces.shape)
+    need(lod.uvs.ndim == 2 and lod.uvs.shape[1] == 2, "uvs", "(T, 2)", lod.uvs.shape)
+    need(
+        lod.uv_faces.size == 0 or (lod.uv_faces.min() >= 0 and lod.uv_faces.max() < len(lod.uvs)),
+        "uv_faces",
+        f"indices < {len(lod.uvs)}",
+        "out of range",
+    )
+    shape = (v, lod.joint_indices.shape[1] if lod.joint_indices.ndim == 2 else -1)
+    need(
+        lod.joint_indices.ndim == 2 and lod.joint_indices.shape[0] == v,
+        "joint_indices",
+        f"({v}, K)",
+        lod.joint_indices.shape,
+    )
+    need(lod.joint_weights.shape == shape, "joint_weights", f"shape {shape}", lod.joint_weights.shape)
+    need(
+        lod.joint_indices.min() >= 0 and lod.joint_indices.max() < n_joints,
+        "joint_indices",
+        f"values in [0, {n_joints})",
+        f"[{lod.joint_indices.min()}, {lod.joint_indices.max()}]",
+    )
+    sums = lod.joint_weights.sum(axis=1)
+    need(
+        bool(np.all(lod.joint_weights >= 0) and np.allclose(sums, 1.0, atol=1e-4)),
+        "joint_weights",
+        "non-negative rows summing to 1",
+        f"sums in [{sums.min():.4g}, {sums.max():.4g}]",
+    )
+    if lod.normals is not None:
+        need(lod.normals.shape == (v, 3), "normals", f"({v}, 3)", lod.normals.shape)
+    seen: set[str] = set()
+    for shape_ in lod.blendshapes:
+        field = f"blendshapes[{shape_.name!r}]"
+        need(Sdf.Path.IsValidIdentifier(shape_.name), field, "a valid USD identifier", repr(shape_.name))
+        need(shape_.name not in seen, field, "a unique name", "a duplicate")
+        seen.add(shape_.name)
+        k = shape_.point_indices.shape[0]
+        need(shape_.offsets.shape == (k, 3), field, f"offsets ({k}, 3)", shape_.offsets.shape)
+        need(
+            k == 0 or (shape_.point_indices.min() >= 0 and shape_.point_indices.max() < v),
+            field,
+            f"indices < {v}",
+            "out of range",
+        )
+        need(bool(np.isfinite(shape_.offsets).all()), field, "finite offsets", "NaN/Inf")
+    for role, tex in lod.textures.items():
+        need(Path(tex).is_file(), f"textures[{role!r}]", "an existing file", str(tex))
+
+
+def check_asset(asset: AvatarAsset) -> None:
+    """Raise UserError (one line: asset, field, expectation) when the asset cannot be exported."""
+    if not Sdf.Path.IsValidIdentifier(asset.asset_id):
+        raise UserError(f"asset_id: expected a valid USD prim name ([A-Za-z_][A-Za-z0-9_]*), got {asset.asset_id!r}")
+    if not asset.lods:
+        raise UserError(f"asset {asset.asset_id}: lods: expected at least one LOD")
+    skel = asset.skeleton
+    n_joints = len(skel.joint_names)
+    if skel.bind_transforms.shape != (n_joints, 4, 4) or skel.rest_transforms.shape != (n_joints, 4, 4):
+        raise UserError(f"asset {asset.asset_id}: skeleton: expected ({n_joints}, 4, 4) bind and rest transforms")
+    names = [lod.name for lod in asset.lods]
+    if len(set(names)) != len(names) or not all(Sdf.Path.IsValidIdentifier(n) for n in names):
+        raise UserError(
+            f"asset {asset.asset_id}: lods: expected unique LOD names that are USD identifiers, got {names}"
+        )
+    for i, lod in enumerate(asset.lods):
+        _check_lod(asset.asset_id, i, lod, n_joints)
+
+
+def _write_textures(lod: LodMesh, folder: Path) -> dict[str, str]:
+    rel: dict[str, str] = {}
+    for role in TEXTURE_ROLES:
+        src = lod.textures.get(role)
+        if src is None:
+            continue
+        name = f"{lod.name}_{role}.png"
+        copy_texture(Path(src), folder / "textures" / name)
+        rel[role] = f"./textures/{name}"
+    return rel
+
+
+def build_stage(
+    asset: AvatarAsset,
+    layer_dir: Path,
+    blendshape_weights: str = "split",
+    animation: FlameSequence | None = None,
+    file_name: str | None = None,
+) -> Usd.Stage:
+    """Author the whole asset into an in-memory stage; textures go to ``layer_dir/textures``.
+
+    Args:
+        asset: the avatar (checked with `check_asset`).
+        layer_dir: the folder the layer will be saved in (texture paths are relative to it).
+        blendshape_weights: ``split`` (DCC-safe, default) or ``signed``.
+        animation: a FLAME sequence to author as ``/<AssetId>/Skel/Anim``, or None.
+        file_name: the delivered file's name, for ``assetInfo.identifier`` (default ``<AssetId>.usd``).
+
+    Returns:
+        the stage (not yet saved).
+    """
+    check_asset(asset)
+    if blendshape_weights not in WEIGHT_MODES:
+        raise UserError(f"blendshape_weights: expected one of {WEIGHT_MODES}, got {blendshape_weights!r}")
+    metadata.register_schema()
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.meters)
+
+    root_path = Sdf.Path.absoluteRootPath.AppendChild(asset.asset_id)
+    root = UsdSkel.Root.Define(stage, root_path)
+    prim = root.GetPrim()
+    stage.SetDefaultPrim(prim)
+    model = Usd.ModelAPI(prim)
+    model.SetKind(Kind.Tokens.component)
+    model.SetAssetName(asset.asset_id)
+    model.SetAssetIdentifier(Sdf.AssetPath(f"./{file_name or asset.asset_id + '.usd'}"))
+    model.SetAssetVersion(ASSET_VERSION)
+    metadata.write_avatar_metadata(prim, asset.asset_id, asset.metadata, blendshape_weights, asset.rig_maps)
+
+    skel_path = root_path.AppendChild("Skel")
+    skel = define_skeleton(stage, skel_path, asset.skeleton)
+
+    anim_weights = usd_anim.source_weights(animation) if animation is not None else None
+    written: dict[str, list[ExportShape]] = {}
+    for lod in asset.lods:
+        scales = split_scales(lod.blendshapes, asset.rig_maps, anim_weights) if blendshape_weights == "split" else None
+        written[lod.name] = export_shapes(lod.blendshapes, blendshape_weights, scales)
+
+    def author(index: int, name: str) -> None:
+        lod = asset.lods[index]
+        textures = _write_textures(lod, layer_dir)
+        stage.DefinePrim(root_path.AppendChild("Geom"), "Scope")
+        mesh = define_mesh(stage, root_path.AppendChild("Geom").AppendChild("Head"), lod)
+        binding = bind_skin(mesh, skel_path, lod)
+        define_blendshapes(binding, written[name])
+        stage.DefinePrim(root_path.AppendChild("Looks"), "Scope")
+        material = define_skin_material(
+            stage, root_path.AppendChild("Looks").AppendChild("Skin"), textures.get("albedo"), textures.get("normal")
+        )
+        bind_material(mesh.GetPrim(), material)
+
+    author_lod_variants(prim, [lod.name for lod in asset.lods], author)
+
+    if animation is not None:
+        shapes = written[asset.lods[0].name]
+        anim_path = skel_path.AppendChild("Anim")
+        usd_anim.write_skel_animation(
+            stage,
+            anim_path,
+            asset.skeleton.joint_paths,
+            asset.skeleton.rest_transforms,
+            animation,
+            [s.name for s in shapes],
+            [s.source for s in shapes],
+            [s.scale for s in shapes],
+            blendshape_weights,
+            where=f"asset {asset.asset_id}: animation",
+        )
+        usd_anim.bind_animation(skel.GetPrim(), anim_path)
+    return stage
+
+
+def unique_tmp(folder: Path, stem: str, suffix: str) -> Path:
+    """A fresh unused path ``folder/.<stem>.<random><suffix>`` for an atomic write."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=suffix, dir=folder)
+    os.close(fd)
+    os.unlink(tmp)
+    return Path(tmp)
+
+
+def save_stage(stage: Usd.Stage, path: Path, fmt: str) -> Path:
+    """Export the root layer atomically (temporary name in the same folder, then rename).
+
+    Args:
+        stage: the in-memory stage.
+        path: the final file (``.usd``/``.usdc``/``.usda``).
+        fmt: ``usdc`` or ``usda``.
+
+    Returns:
+        ``path``.
+    """
+    tmp = unique_tmp(path.parent, path.stem, path.suffix)
+    args = {"format": fmt} if path.suffix.lower() == ".usd" else {}
+    try:
+        if not stage.GetRootLayer().Export(str(tmp), args=args):
+            raise OSError(f"{path}: USD export failed")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def write_asset(
+    asset: AvatarAsset,
+    path: Path,
+    blendshape_weights: str = "split",
+    animation: FlameSequence | None = None,
+    fmt: str | None = None,
+) -> Path:
+    """Write the asset file (and its ``textures/``); see `exporters.usd.export_usd`."""
+    path = Path(path)
+    fmt = resolve_format(path, fmt)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if fmt != "usdz":
+        stage = build_stage(asset, path.parent, blendshape_weights, animation, path.name)
+        return save_stage(stage, path, fmt)
+    staging = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
+    try:
+        stage = build_stage(asset, staging, blendshape_weights, animation, path.name)
+        inner = save_stage(stage, staging / f"{path.stem}.usdc", "usdc")
+        tmp = unique_tmp(path.parent, path.stem, ".usdz")
+        try:
+            if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(inner)), str(tmp)):
+                raise OSError(f"{path}: usdz packaging failed")
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return path

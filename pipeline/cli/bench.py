@@ -1,0 +1,34 @@
+"""``ganhead bench``: measure speed and memory on this machine (JSON + a table)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from pipeline.cli._common import console
+
+app = typer.Typer(help="Measure speed and memory on this machine.", invoke_without_command=True)
+
+
+@app.callback()
+def bench(
+    out: Path = typer.Option(Path("bench.json"), "--out", help="Where to write the JSON report."),
+    only: list[str] = typer.Option([], "--only", help="Run only these benches (repeatable)."),
+) -> None:
+    """Run the benchmarks and write a JSON report plus a table on the terminal."""
+    from pipeline.bench import run_benches, write_json
+
+    report = run_benches(only or None, progress=lambda name: console.print(f"[dim]bench {name} ...[/]"))
+    write_json(report, out)
+    table = Table(title=f"ganhead bench ({report['machine']['cores']} cores, {report['machine']['cpu']})")
+    table.add_column("bench")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for name, metrics in report["results"].items():
+        for key, value in metrics.items():
+            table.add_row(name, key, str(value))
+            name = ""
+    console.print(table)
+    console.print(f"wrote {out}")

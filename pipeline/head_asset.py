@@ -1,0 +1,431 @@
+"""The FLAME-layout head model as an `AvatarAsset` (numpy only; no torch).
+
+- identity: β applied to the template (``v_template + shapedirs[..., :B] @ β``); joints from the
+  regressor; the bind pose is the zero pose (mouth as modelled, ψ = 0);
+- lod0 is the full head mesh with the model's UVs (``vt``/``ft``, xatlas when absent); coarser
+  LODs come from ``fast_simplification.simplify(..., return_collapses=True)`` +
+  ``replay_simplification``: each LOD vertex takes the mean of the lod0 vertices collapsed into
+  it (skin weights, blendshape offsets, colours) and gets its own xatlas UV layout;
+- skin weights reduced to 4 sorted, normalised influences;
+- blendshapes: ``exp_00..49`` = ``shapedirs[:, :, 300:350]``, ``pose_00..35`` = ``posedirs``, and,
+  when the model has ARKit maps, the 52 ARKit units, each the deformation of ARKit weight 1
+  (ψ part through the expression shapes plus the baked joint rotation of jaw/eye units, skinned
+  with the asset's own 4-influence LBS), so an ARKit-only consumer sees the jaw open;
+- textures: a procedural albedo (skin tone, lip tint from the lip landmarks, eyes) baked into each
+  LOD's UV layout and a flat tangent-space normal map, 8-bit PNGs in ``texture_dir``.
+
+Frame: metres, Y up, face towards +Z (the head model's frame is the asset frame).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Protocol
+
+import fast_simplification
+import numpy as np
+import xatlas
+from scipy import ndimage, sparse
+
+from exporters.textures import write_image
+from pipeline.asset import INFLUENCES, JOINT_NAMES, AvatarAsset, BlendShape, LodMesh, RigMaps, Skeleton
+from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
+from pipeline.errors import UserError
+from pipeline.geometry.skinning import skin_lod
+
+SPARSE_THRESHOLD = 1e-6  # metres: offsets below this are dropped from the sparse targets
+EXPRESSION_COLUMNS = slice(300, 350)
+DEFAULT_LOD_FRACTIONS = (0.5, 0.25, 0.1)  # lod1..lod3 triangle budgets as fractions of lod0
+DEFAULT_SKIN_TONE = (0.90, 0.72, 0.60)
+LIP_TINT = np.array([0.62, 0.28, 0.30])
+FLAT_NORMAL = (0.5, 0.5, 1.0)
+
+
+class HeadModelLike(Protocol):
+    """The fields of `pipeline.model.head_model.HeadModel` this module reads."""
+
+    v_template: np.ndarray
+    faces: np.ndarray
+    shapedirs: np.ndarray
+    posedirs: np.ndarray
+    j_regressor: np.ndarray
+    weights: np.ndarray
+    parents: np.ndarray
+    uvs: np.ndarray | None
+    uv_faces: np.ndarray | None
+    part_ids: np.ndarray | None
+    part_names: tuple[str, ...]
+    landmarks: dict[str, int]
+    arkit_names: tuple[str, ...]
+    arkit_to_expression: np.ndarray | None
+    arkit_to_pose: np.ndarray | None
+    sha256: str
+
+
+# ---------------------------------------------------------------------------------------- helpers
+
+
+def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals.
+
+    Args:
+        points: (V, 3) float positions.
+        faces: (F, 3) int counter-clockwise triangles.
+
+    Returns:
+        (V, 3) float32 unit normals (+Y for vertices no face touches).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    tri = p[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 1e-20, n / np.where(length > 1e-20, length, 1.0), np.array([0.0, 1.0, 0.0]))
+    return n.astype(np.float32)
+
+
+def top_influences(weights: np.ndarray, k: int = INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` largest influences per vertex, sorted by weight and renormalised.
+
+    Args:
+        weights: (V, J) float non-negative dense skin weights.
+        k: influences to keep (≤ J).
+
+    Returns:
+        (V, k) int32 joint indices and (V, k) float32 weights (descending, rows sum to 1).
+    """
+    w = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
+    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
+    top = np.take_along_axis(w, order, axis=1)
+    sums = top.sum(axis=1, keepdims=True)
+    top = np.where(sums > 0, top / np.where(sums > 0, sums, 1.0), np.eye(1, k))
+    return order.astype(np.int32), top.astype(np.float32)
+
+
+def sparse_shape(name: str, dense: np.ndarray, group: str, threshold: float = SPARSE_THRESHOLD) -> BlendShape:
+    """A sparse BlendShape from dense (V, 3) offsets (metres), keeping ≥ 1 point."""
+    mag = np.linalg.norm(dense, axis=1)
+    idx = np.nonzero(mag > threshold)[0]
+    if idx.size == 0:
+        idx = np.array([int(np.argmax(mag))])
+    return BlendShape(name, dense[idx].astype(np.float32), idx.astype(np.int32), group)
+
+
+def _collapse_matrix(mapping: np.ndarray, n_out: int) -> sparse.csr_matrix:
+    """(n_out, V0) row-stochastic matrix averaging the lod0 vertices collapsed into each LOD vertex."""
+    n_in = mapping.shape[0]
+    m = sparse.csr_matrix((np.ones(n_in), (mapping, np.arange(n_in))), shape=(n_out, n_in))
+    counts = np.asarray(m.sum(axis=1)).reshape(-1)
+    return sparse.diags(1.0 / np.maximum(counts, 1.0)) @ m
+
+
+def _atlas(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """xatlas UVs as an indexed faceVarying layout (keeps the mesh's own vertices)."""
+    vmap, indices, uvs = xatlas.parametrize(points.astype(np.float32), faces.astype(np.uint32))
+    uv_faces = np.asarray(indices, dtype=np.int32).reshape(-1, 3)
+    if not np.array_equal(np.asarray(vmap)[uv_faces], faces):
+        raise RuntimeError("xatlas changed the face order; cannot build an indexed UV layout")
+    return np.asarray(uvs, dtype=np.float32), uv_faces
+
+
+def bake_corner_colors(uvs: np.ndarray, uv_faces: np.ndarray, colors: np.ndarray, size: int) -> np.ndarray:
+    """Rasterise per-vertex colours into a UV texture, then pad charts by nearest texel.
+
+    Args:
+        uvs: (T, 2) float UVs in [0, 1], origin bottom-left.
+        uv_faces: (F, 3) int UV index per face corner.
+        colors: (F, 3, C) float colour per face corner.
+        size: texture width = height in pixels.
+
+    Returns:
+        (size, size, C) float32 image, row 0 at the top.
+    """
+    tri = np.asarray(uvs, dtype=np.float64)[uv_faces] * size
+    tri[..., 1] = size - tri[..., 1]  # image rows grow downwards
+    lo = np.clip(np.floor(tri.min(axis=1)).astype(np.int64), 0, size - 1)
+    hi = np.clip(np.ceil(tri.max(axis=1)).astype(np.int64), 0, size - 1)
+    widths = hi[:, 0] - lo[:, 0] + 1
+    counts = widths * (hi[:, 1] - lo[:, 1] + 1)
+    n_ch = colors.shape[2]
+    image = np.zeros((size, size, n_ch))
+    filled = np.zeros((size, size), dtype=bool)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    chunk = 2_000_000
+    f0 = 0
+    while f0 < len(uv_faces):
+        f1 = int(np.searchsorted(starts, starts[f0] + chunk, side="right")) - 1
+        f1 = max(f1, f0 + 1)
+        ids = np.repeat(np.arange(f0, f1), counts[f0:f1])
+        local = np.arange(ids.shape[0]) - np.repeat(starts[f0:f1] - starts[f0], counts[f0:f1])
+        px = lo[ids, 0] + local % widths[ids]
+        py = lo[ids, 1] + local // widths[ids]
+        a, b, c = tri[ids, 0], tri[ids, 1], tri[ids, 2]
+        qx, qy = px + 0.5, py + 0.5
+        den = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+        ok = np.abs(den) > 1e-12
+        den = np.where(ok, den, 1.0)
+        l0 = ((b[:, 1] - c[:, 1]) * (qx - c[:, 0]) + (c[:, 0] - b[:, 0]) * (qy - c[:, 1])) / den
+        l1 = ((c[:, 1] - a[:, 1]) * (qx - c[:, 0]) + (a[:, 0] - c[:, 0]) * (qy - c[:, 1])) / den
+        l2 = 1.0 - l0 - l1
+        inside = ok & (l0 >= -1e-6) & (l1 >= -1e-6) & (l2 >= -1e-6)
+        bary = np.stack([l0, l1, l2], axis=1)[inside]
+        col = np.einsum("nk,nkc->nc", bary, colors[ids[inside]])
+        image[py[inside], px[inside]] = col
+        filled[py[inside], px[inside]] = True
+        f0 = f1
+    if filled.any() and not filled.all():
+        _, (iy, ix) = ndimage.distance_transform_edt(~filled, return_indices=True)
+        image = image[iy, ix]
+    return image.astype(np.float32)
+
+
+def albedo_vertex_colors(
+    points: np.ndarray, model: HeadModelLike, skin_tone: Sequence[float] = DEFAULT_SKIN_TONE
+) -> np.ndarray:
+    """(V, 3) float32 albedo per vertex: skin tone, a lip tint around the lip landmarks, eyes.
+
+    Args:
+        points: (V, 3) the model's vertices (metres, asset frame).
+        model: supplies ``landmarks`` (``upper_lip``, ``lower_lip``, ``mouth_left/right``) and parts.
+        skin_tone: linear-ish RGB in [0, 1].
+    """
+    colors = np.tile(np.asarray(skin_tone, dtype=np.float64), (points.shape[0], 1))
+    lm = model.landmarks
+    lips = [lm[k] for k in ("upper_lip", "lower_lip") if k in lm]
+    if lips:
+        centre = points[lips].mean(axis=0)
+        half_width = (
+            0.5 * float(np.linalg.norm(points[lm["mouth_left"]] - points[lm["mouth_right"]]))
+            if {"mouth_left", "mouth_right"} <= lm.keys()
+            else 0.025
+        )
+        height = (
+            max(0.008, abs(float(points[lm["upper_lip"], 1] - points[lm["lower_lip"], 1]))) if len(lips) == 2 else 0.012
+        )
+        d = (points - centre) / np.array([1.1 * max(half_width, 1e-3), height, 0.02])
+        mask = np.exp(-(np.sum(d**2, axis=1) ** 2))[:, None]
+        colors = colors * (1 - 0.5 * mask) + LIP_TINT * 0.5 * mask
+    if model.part_ids is not None:
+        for side in ("left_eye", "right_eye"):
+            if side not in model.part_names:
+                continue
+            idx = np.nonzero(np.asarray(model.part_ids) == model.part_names.index(side))[0]
+            if idx.size == 0:
+                continue
+            eye = points[idx]
+            radius = max(float(np.ptp(eye[:, 1])) / 2, 1e-3)
+            front = eye[:, 2] - eye[:, 2].max()
+            iris = np.clip(1.0 + front / (0.35 * radius), 0.0, 1.0)[:, None]
+            colors[idx] = np.array([0.92, 0.90, 0.88]) * (1 - iris) + np.array([0.25, 0.16, 0.10]) * iris
+    return np.clip(colors, 0.0, 1.0).astype(np.float32)
+
+
+def _face_parts(model: HeadModelLike, faces: np.ndarray, vertex_parts: np.ndarray | None) -> dict[str, np.ndarray]:
+    if vertex_parts is None or not model.part_names:
+        return {"skin": np.arange(len(faces), dtype=np.int32)}
+    face_part = vertex_parts[faces[:, 0]]
+    return {
+        name: np.nonzero(face_part == i)[0].astype(np.int32)
+        for i, name in enumerate(model.part_names)
+        if np.any(face_part == i)
+    }
+
+
+def _write_lod_textures(
+    name: str, uvs: np.ndarray, uv_faces: np.ndarray, faces: np.ndarray, colors: np.ndarray, size: int, folder: Path
+) -> dict[str, Path]:
+    albedo = bake_corner_colors(uvs, uv_faces, colors[faces], size)
+    normal = np.broadcast_to(np.asarray(FLAT_NORMAL, np.float32), (size, size, 3))
+    return {
+        "albedo": write_image(albedo, folder / f"{name}_albedo.png"),
+        "normal": write_image(normal, folder / f"{name}_normal.png"),
+    }
+
+
+def _check_model(model: HeadModelLike) -> None:
+    v = model.v_template.shape[0]
+    if tuple(model.parents.tolist()) != (-1, 0, 1, 1, 1) or model.weights.shape != (v, len(JOINT_NAMES)):
+        raise UserError(
+            "head model: kintree/weights: expected the FLAME joints (root, neck, jaw, left eye, right eye), "
+            f"got parents {model.parents.tolist()} and weights {model.weights.shape}"
+        )
+
+
+def _betas(model: HeadModelLike, betas: np.ndarray | None, betas_seed: int | None, n_betas: int) -> np.ndarray:
+    if betas is not None:
+        beta = np.asarray(betas, dtype=np.float64).reshape(-1)
+        if beta.shape[0] > 300 or not np.isfinite(beta).all():
+            raise UserError(f"betas: expected at most 300 finite identity coefficients, got {beta.shape[0]}")
+        return beta
+    if betas_seed is None:
+        return np.zeros(n_betas)
+    return np.random.default_rng(betas_seed).standard_normal(n_betas)
+
+
+# ------------------------------------------------------------------------------------------- main
+
+
+def head_asset(
+    model: HeadModelLike,
+    texture_dir: str | Path,
+    *,
+    asset_id: str = "head",
+    betas: np.ndarray | None = None,
+    betas_seed: int | None = None,
+    n_betas: int = 100,
+    lod_face_budgets: Sequence[int] | None = None,
+    texture_size: int = 512,
+    skin_tone: Sequence[float] = DEFAULT_SKIN_TONE,
+) -> AvatarAsset:
+    """Turn a FLAME-layout head model into a rigged, textured AvatarAsset.
+
+    Args:
+        model: the head model (`pipeline.model.head_model.HeadModel`), metres, asset frame.
+        texture_dir: folder for ``<lod>_albedo.png`` and ``<lod>_normal.png``.
+        asset_id: USD-safe identifier (letters, digits, underscores; not starting with a digit).
+        betas: (B,) float identity coefficients (B ≤ 300); overrides ``betas_seed``.
+        betas_seed: seed of β ~ N(0, I) with ``n_betas`` entries; None and no betas → β = 0.
+        n_betas: length of the sampled β.
+        lod_face_budgets: triangle budgets of lod1, lod2, …; default 50 %, 25 %, 10 % of lod0.
+            Budgets not below the previous LOD's are skipped.
+        texture_size: albedo/normal size of lod0 and lod1 in pixels (halved for each further LOD,
+            at least 64).
+        skin_tone: albedo RGB in [0, 1].
+
+    Returns:
+        the asset: lod0 (full mesh) and the coarser LODs, skeleton at J(β), rig maps when the
+        model has ARKit maps, metadata (source ``head``, seed, latent_hash, betas, model_hash,
+        lod_face_budgets).
+    """
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", asset_id):
+        raise UserError(
+            f"asset_id: expected letters, digits and underscores (not starting with a digit), got {asset_id!r}"
+        )
+    _check_model(model)
+    texture_dir = Path(texture_dir)
+    beta = _betas(model, betas, betas_seed, n_betas)
+    v_shaped = model.v_template.astype(np.float64) + model.shapedirs[:, :, : beta.shape[0]].astype(np.float64) @ beta
+    faces = np.asarray(model.faces, dtype=np.int32)
+    n_v = v_shaped.shape[0]
+
+    joints = np.asarray(model.j_regressor, dtype=np.float64) @ v_shaped
+    parents = np.asarray(model.parents, dtype=np.int64)
+    bind = np.tile(np.eye(4), (len(JOINT_NAMES), 1, 1))
+    bind[:, :3, 3] = joints
+    rest = bind.copy()
+    rest[1:, :3, 3] = joints[1:] - joints[parents[1:]]
+    skeleton = Skeleton(JOINT_NAMES, parents.copy(), bind, rest)
+
+    # dense lod0 offsets (V, 3) per shape, in export order
+    dense: list[tuple[str, str, np.ndarray]] = []
+    expr = model.shapedirs[:, :, EXPRESSION_COLUMNS].astype(np.float64)
+    dense += [(name, "expression", expr[:, :, i]) for i, name in enumerate(EXPRESSION_NAMES)]
+    dense += [(name, "pose", model.posedirs[:, :, i].astype(np.float64)) for i, name in enumerate(POSE_NAMES)]
+    ji0, jw0 = top_influences(model.weights)
+    lod0_points = v_shaped.astype(np.float32)
+
+    rig_maps = None
+    if model.arkit_to_expression is not None and model.arkit_to_pose is not None and model.arkit_names:
+        rig_maps = RigMaps(
+            tuple(model.arkit_names),
+            np.asarray(model.arkit_to_expression, dtype=np.float32),
+            np.asarray(model.arkit_to_pose, dtype=np.float32),
+        )
+        base = LodMesh(
+            "lod0", lod0_points, faces, np.zeros((1, 2), np.float32), np.zeros_like(faces), ji0, jw0,
+            blendshapes=[sparse_shape(n, d, g, 0.0) for n, g, d in dense],
+        )  # fmt: skip
+        n_e = min(expr.shape[2], rig_maps.arkit_to_expression.shape[1])
+        for i, name in enumerate(rig_maps.arkit_names):
+            psi = rig_maps.arkit_to_expression[i].astype(np.float64)
+            if np.any(rig_maps.arkit_to_pose[i] != 0):  # joint units: bake the skinned rotation
+                moved = skin_lod(base, skeleton, rig_maps.arkit_to_pose[i], psi)
+                dense.append((name, "arkit", moved - lod0_points.astype(np.float64)))
+            else:  # pure expression units are linear in ψ
+                dense.append((name, "arkit", expr[:, :, :n_e] @ psi[:n_e]))
+
+    colors0 = albedo_vertex_colors(v_shaped, model, skin_tone).astype(np.float64)
+    parts0 = None if model.part_ids is None else np.asarray(model.part_ids, dtype=np.int64)
+    if model.uvs is not None and model.uv_faces is not None:
+        uvs0, uv_faces0 = np.asarray(model.uvs, np.float32), np.asarray(model.uv_faces, np.int32)
+    else:
+        uvs0, uv_faces0 = _atlas(lod0_points, faces)
+
+    lods = [
+        LodMesh(
+            name="lod0",
+            points=lod0_points,
+            faces=faces,
+            uvs=uvs0,
+            uv_faces=uv_faces0,
+            joint_indices=ji0,
+            joint_weights=jw0,
+            normals=vertex_normals(lod0_points, faces),
+            blendshapes=[sparse_shape(n, d, g) for n, g, d in dense],
+            textures=_write_lod_textures("lod0", uvs0, uv_faces0, faces, colors0, texture_size, texture_dir),
+            face_parts=_face_parts(model, faces, parts0),
+        )
+    ]
+
+    budgets = (
+        [int(round(f * len(faces))) for f in DEFAULT_LOD_FRACTIONS]
+        if lod_face_budgets is None
+        else list(lod_face_budgets)
+    )
+    written_budgets = [len(faces)]
+    size = texture_size
+    for budget in budgets:
+        if budget >= written_budgets[-1] or budget < 4:
+            continue
+        pts, lod_faces, collapses = fast_simplification.simplify(
+            v_shaped, faces, target_count=int(budget), return_collapses=True
+        )
+        pts, lod_faces, mapping = fast_simplification.replay_simplification(v_shaped, faces, collapses)
+        lod_faces = np.asarray(lod_faces, dtype=np.int32)
+        avg = _collapse_matrix(np.asarray(mapping, dtype=np.int64), pts.shape[0])
+        points = np.asarray(pts, dtype=np.float32)
+        ji, jw = top_influences(avg @ model.weights.astype(np.float64))
+        uvs, uv_faces = _atlas(points, lod_faces)
+        name = f"lod{len(lods)}"
+        size = max(64, size // 2) if len(lods) >= 2 else size
+        parts = None
+        if parts0 is not None:  # majority part of the collapsed vertices
+            onehot = sparse.csr_matrix((np.ones(n_v), (np.arange(n_v), parts0)), shape=(n_v, int(parts0.max()) + 1))
+            parts = np.asarray((avg @ onehot).argmax(axis=1)).reshape(-1)
+        lods.append(
+            LodMesh(
+                name=name,
+                points=points,
+                faces=lod_faces,
+                uvs=uvs,
+                uv_faces=uv_faces,
+                joint_indices=ji,
+                joint_weights=jw,
+                normals=vertex_normals(points, lod_faces),
+                blendshapes=[sparse_shape(n, avg @ d, g) for n, g, d in dense],
+                textures=_write_lod_textures(name, uvs, uv_faces, lod_faces, avg @ colors0, size, texture_dir),
+                face_parts=_face_parts(model, lod_faces, parts),
+            )
+        )
+        written_budgets.append(int(budget))
+
+    beta32 = beta.astype(np.float32)
+    return AvatarAsset(
+        asset_id=asset_id,
+        lods=lods,
+        skeleton=skeleton,
+        rig_maps=rig_maps,
+        metadata={
+            "source": "head",
+            "seed": betas_seed if betas is None else None,
+            "latent_hash": hashlib.sha256(beta32.tobytes()).hexdigest()[:16],
+            "betas": [float(b) for b in beta32],
+            "model_hash": model.sha256,
+            "lod_face_budgets": written_budgets,
+        },
+    )

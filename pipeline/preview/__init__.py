@@ -1,0 +1,1 @@
+"""Pictures for people: head sheets, thumbnails, contact sheets (built on `pipeline.render`)."""

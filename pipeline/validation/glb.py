@@ -1,0 +1,224 @@
+"""A minimal, strict reader of glTF 2.0 binary containers (``.glb``) for the validator.
+
+Parses the 12-byte header, the JSON chunk and the optional BIN chunk, and reads accessors as
+numpy arrays with their bounds checked. It does not decode images or follow external URIs.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MAGIC = 0x46546C67  # b"glTF"
+CHUNK_JSON = 0x4E4F534A
+CHUNK_BIN = 0x004E4942
+COMPONENT_DTYPES: dict[int, np.dtype] = {
+    5120: np.dtype(np.int8),
+    5121: np.dtype(np.uint8),
+    5122: np.dtype("<i2"),
+    5123: np.dtype("<u2"),
+    5125: np.dtype("<u4"),
+    5126: np.dtype("<f4"),
+}
+TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+
+
+class GlbError(Exception):
+    """The file is not a well-formed GLB. ``error`` is the issue's ErrorName."""
+
+    def __init__(self, error: str, message: str) -> None:
+        super().__init__(message)
+        self.error = error
+        self.message = message
+
+
+@dataclass
+class Glb:
+    """A parsed GLB.
+
+    Attributes:
+        json: the glTF JSON document.
+        bin: the BIN chunk's bytes (empty when there is none).
+    """
+
+    json: dict[str, Any]
+    bin: bytes
+
+    def list(self, key: str) -> list[dict[str, Any]]:
+        """The top-level array ``key`` (``[]`` when absent)."""
+        value = self.json.get(key, [])
+        return value if isinstance(value, list) else []
+
+    def accessor_span(self, index: int) -> tuple[int, int, int]:
+        """``(start, stride, element_bytes)`` in the BIN buffer for accessor ``index``.
+
+        Raises:
+            GlbError: ``BadReference`` or ``OutOfBounds`` naming the accessor.
+        """
+        accessors = self.list("accessors")
+        if not 0 <= index < len(accessors):
+            raise GlbError("BadReference", f"accessor {index} does not exist ({len(accessors)} accessors)")
+        acc = accessors[index]
+        dtype = COMPONENT_DTYPES.get(acc.get("componentType"))
+        ncomp = TYPE_SIZES.get(acc.get("type"))
+        if dtype is None or ncomp is None:
+            raise GlbError(
+                "BadReference",
+                f"accessor {index}: componentType {acc.get('componentType')} / type {acc.get('type')!r} "
+                "is not a glTF 2.0 accessor format",
+            )
+        count = acc.get("count")
+        if not isinstance(count, int) or count < 0:
+            raise GlbError("BadReference", f"accessor {index}: count must be a non-negative integer")
+        element = dtype.itemsize * ncomp
+        if "bufferView" not in acc:
+            return (-1, element, element)
+        views = self.list("bufferViews")
+        vi = acc["bufferView"]
+        if not isinstance(vi, int) or not 0 <= vi < len(views):
+            raise GlbError("BadReference", f"accessor {index}: bufferView {vi} does not exist")
+        view = views[vi]
+        buffers = self.list("buffers")
+        bi = view.get("buffer", -1)
+        if not isinstance(bi, int) or not 0 <= bi < len(buffers):
+            raise GlbError("BadReference", f"bufferView {vi}: buffer {bi} does not exist")
+        if bi != 0 or "uri" in buffers[bi]:
+            raise GlbError("ExternalBuffer", f"bufferView {vi}: only the GLB's own BIN buffer can be checked")
+        view_off = int(view.get("byteOffset", 0))
+        view_len = int(view.get("byteLength", 0))
+        if view_off < 0 or view_len < 0 or view_off + view_len > len(self.bin):
+            raise GlbError(
+                "OutOfBounds",
+                f"bufferView {vi}: bytes {view_off}..{view_off + view_len} exceed the BIN chunk "
+                f"({len(self.bin)} bytes)",
+            )
+        stride = int(view.get("byteStride", element))
+        acc_off = int(acc.get("byteOffset", 0))
+        needed = 0 if count == 0 else acc_off + stride * (count - 1) + element
+        if acc_off < 0 or stride < element or needed > view_len:
+            raise GlbError(
+                "OutOfBounds",
+                f"accessor {index}: {count} x {element} bytes (stride {stride}, offset {acc_off}) "
+                f"exceed bufferView {vi} ({view_len} bytes)",
+            )
+        return (view_off + acc_off, stride, element)
+
+    def read_accessor(self, index: int) -> np.ndarray:
+        """Accessor ``index`` as a (count, ncomp) array of its component dtype (normalised ints stay ints).
+
+        Raises:
+            GlbError: when the accessor is malformed or out of bounds.
+        """
+        start, stride, element = self.accessor_span(index)
+        acc = self.list("accessors")[index]
+        dtype = COMPONENT_DTYPES[acc["componentType"]]
+        ncomp = TYPE_SIZES[acc["type"]]
+        count = acc["count"]
+        if start < 0:
+            data = np.zeros((count, ncomp), dtype)
+        else:
+            raw = np.frombuffer(self.bin, np.uint8, count=stride * (count - 1) + element if count else 0, offset=start)
+            if count:
+                rows = np.lib.stride_tricks.as_strided(raw, shape=(count, element), strides=(stride, 1))
+                data = np.ascontiguousarray(rows).view(dtype).reshape(count, ncomp)
+            else:
+                data = np.zeros((0, ncomp), dtype)
+        if "sparse" in acc:
+            data = data.copy()
+            sparse = acc["sparse"]
+            n = int(sparse.get("count", 0))
+            idx = self._read_sparse(sparse.get("indices", {}), n, 1, index).ravel().astype(np.int64)
+            vals = self._read_sparse(sparse.get("values", {}), n, ncomp, index, dtype)
+            if idx.size and (idx.min() < 0 or idx.max() >= count):
+                raise GlbError("OutOfBounds", f"accessor {index}: sparse index outside 0..{count - 1}")
+            data[idx] = vals
+        return data
+
+    def _read_sparse(
+        self, part: dict[str, Any], n: int, ncomp: int, index: int, dtype: np.dtype | None = None
+    ) -> np.ndarray:
+        dtype = dtype if dtype is not None else COMPONENT_DTYPES.get(part.get("componentType"))
+        views = self.list("bufferViews")
+        vi = part.get("bufferView")
+        if dtype is None or not isinstance(vi, int) or not 0 <= vi < len(views):
+            raise GlbError("BadReference", f"accessor {index}: malformed sparse block")
+        view = views[vi]
+        off = int(view.get("byteOffset", 0)) + int(part.get("byteOffset", 0))
+        size = n * ncomp * dtype.itemsize
+        if (
+            off < 0
+            or off + size > len(self.bin)
+            or off + size > int(view.get("byteOffset", 0)) + int(view.get("byteLength", 0))
+        ):
+            raise GlbError("OutOfBounds", f"accessor {index}: sparse block exceeds its bufferView")
+        return np.frombuffer(self.bin, dtype, count=n * ncomp, offset=off).reshape(n, ncomp)
+
+
+def parse_glb(data: bytes) -> Glb:
+    """Parse GLB bytes.
+
+    Args:
+        data: the whole file.
+
+    Returns:
+        The parsed `Glb`.
+
+    Raises:
+        GlbError: ``BadHeader``, ``LengthMismatch``, ``BadChunk`` or ``BadJson`` with a message.
+    """
+    if len(data) < 12:
+        raise GlbError("BadHeader", f"{len(data)} bytes is too short for the 12-byte GLB header")
+    magic, version, length = struct.unpack_from("<III", data, 0)
+    if magic != MAGIC:
+        raise GlbError("BadHeader", f"magic is {data[:4]!r}, expected b'glTF'")
+    if version != 2:
+        raise GlbError("BadHeader", f"container version {version}, expected 2")
+    if length != len(data):
+        raise GlbError("LengthMismatch", f"header says {length} bytes, the file has {len(data)}")
+    offset = 12
+    chunks: list[tuple[int, bytes]] = []
+    while offset < length:
+        if offset + 8 > length:
+            raise GlbError("BadChunk", f"truncated chunk header at byte {offset}")
+        clen, ctype = struct.unpack_from("<II", data, offset)
+        if offset + 8 + clen > length:
+            raise GlbError("BadChunk", f"chunk at byte {offset} claims {clen} bytes past the end of the file")
+        if clen % 4:
+            raise GlbError("BadChunk", f"chunk at byte {offset} has length {clen}, not a multiple of 4")
+        chunks.append((ctype, data[offset + 8 : offset + 8 + clen]))
+        offset += 8 + clen
+    if not chunks or chunks[0][0] != CHUNK_JSON:
+        raise GlbError("BadChunk", "the first chunk must be the JSON chunk")
+    try:
+        doc = json.loads(chunks[0][1].decode("utf-8").rstrip(" \x00"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise GlbError("BadJson", f"JSON chunk does not parse: {err}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("asset"), dict) or "version" not in doc["asset"]:
+        raise GlbError("BadJson", "JSON chunk lacks the required asset.version")
+    if not str(doc["asset"]["version"]).startswith("2."):
+        raise GlbError("BadJson", f"asset.version is {doc['asset']['version']!r}, expected 2.x")
+    binary = b""
+    if len(chunks) > 1:
+        if chunks[1][0] != CHUNK_BIN:
+            raise GlbError("BadChunk", "the second chunk must be the BIN chunk")
+        binary = chunks[1][1]
+    buffers = doc.get("buffers", [])
+    if buffers and isinstance(buffers, list) and "uri" not in buffers[0]:
+        declared = int(buffers[0].get("byteLength", 0))
+        if declared > len(binary):
+            raise GlbError("BadChunk", f"buffer 0 declares {declared} bytes, the BIN chunk has {len(binary)}")
+    return Glb(doc, binary)
+
+
+def read_glb(path: Path) -> Glb:
+    """Read and parse ``path`` (see `parse_glb`); an unreadable file is ``GlbError('Unreadable')``."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise GlbError("Unreadable", f"cannot read: {err.strerror}") from None
+    return parse_glb(data)

@@ -1,0 +1,181 @@
+"""A real DCC client in CI: the exported USD imported into Blender 5.0.1 (bpy) behaves as rigged.
+
+`blender_check.py` runs in Blender's own venv (bpy 5.0.1 pins numpy < 2): the python named by
+``GANHEAD_BLENDER_PYTHON`` or ``.venv-blender/bin/python`` (made by ``bash .ci/setup_blender.sh``).
+When it is missing the tests fail under ``CI=true`` and skip, saying why, elsewhere.
+
+The asset comes from `build_asset`, the one function to swap for the real head.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exporters.gltf import export_glb
+from exporters.usd import export_usd
+from pipeline.animation.sequence import FlameSequence
+from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset
+from pipeline.geometry.skinning import skin_lod
+from pipeline.testing.toy_asset import toy_asset
+
+REPO = Path(__file__).resolve().parents[2]
+CHECK_SCRIPT = Path(__file__).with_name("blender_check.py")
+MARKER = "BLENDER_CHECK_REPORT "
+JAW_ANGLE = 0.3  # radians
+
+
+def build_asset(folder: Path) -> AvatarAsset:
+    """The asset under test (swap for the real head when it exists)."""
+    return toy_asset(folder / "textures")
+
+
+def demo_sequence(n_frames: int = 10) -> FlameSequence:
+    """Jaw opening, a head turn and signed expressions (ψ_0 down to -4)."""
+    s = np.linspace(0.0, 1.0, n_frames)
+    pose = np.zeros((n_frames, 15))
+    pose[:, 4] = 0.4 * np.sin(np.pi * s)  # neck turns about Y
+    pose[:, 6] = 0.3 * np.sin(np.pi * s)  # jaw opens about X
+    expression = np.zeros((n_frames, 50))
+    expression[:, 0] = np.linspace(-4.0, 2.0, n_frames)
+    expression[:, 2] = 1.5 * np.sin(2 * np.pi * s)
+    return FlameSequence(pose, expression, 24.0)
+
+
+def blender_python() -> Path:
+    """The Blender venv's python, or fail (CI) / skip (elsewhere) saying how to get it."""
+    configured = os.environ.get("GANHEAD_BLENDER_PYTHON")
+    python = Path(configured) if configured else REPO / ".venv-blender" / "bin" / "python"
+    if not python.exists():
+        source = "GANHEAD_BLENDER_PYTHON" if configured else "the default .venv-blender"
+        message = f"no Blender python at {python} ({source}): run `bash .ci/setup_blender.sh`"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"CI=true but {message}")
+        pytest.skip(message)
+    return python
+
+
+def run_blender_check(usd: Path, *extra: str) -> dict:
+    python = blender_python()
+    run = subprocess.run(
+        [str(python), str(CHECK_SCRIPT), str(usd), "--jaw-angle", str(JAW_ANGLE), *extra],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONPATH"},
+    )
+    lines = [line for line in run.stdout.splitlines() if line.startswith(MARKER)]
+    assert run.returncode == 0 and lines, f"blender_check failed ({run.returncode}):\n{run.stderr[-3000:]}"
+    return json.loads(lines[-1][len(MARKER) :])
+
+
+@pytest.fixture(scope="module")
+def static_import(tmp_path_factory) -> tuple[AvatarAsset, dict]:
+    folder = tmp_path_factory.mktemp("blender")
+    asset = build_asset(folder)
+    usd = export_usd(asset, folder / "out" / f"{asset.asset_id}.usdc", blendshape_weights="split")
+    return asset, run_blender_check(usd)
+
+
+def test_blender_sees_the_five_bones_and_their_vertex_groups(static_import):
+    _asset, report = static_import
+    bones = {b["name"]: b["parent"] for b in report["bones"]}
+    expected = {n: (JOINT_NAMES[p] if p >= 0 else None) for n, p in zip(JOINT_NAMES, JOINT_PARENTS, strict=True)}
+    assert bones == expected
+    assert sorted(report["vertex_groups"]) == sorted(JOINT_NAMES)
+    assert report["armature_modifier"], "the mesh is deformed by the imported armature"
+
+
+def test_every_blendshape_is_a_shape_key_with_a_unit_slider(static_import):
+    asset, report = static_import
+    lod = asset.lods[0]
+    expected = [name for shape in lod.blendshapes for name in split_names(shape)]
+    keys = [k for k in report["shape_keys"] if k["name"] != report["basis"]]
+    assert [k["name"] for k in keys] == expected
+    # split mode: every weight the file plays lies in Blender's default [0, 1] slider range
+    assert all((k["slider_min"], k["slider_max"]) == (0.0, 1.0) for k in keys)
+    assert report["n_vertices"] == lod.n_points and report["n_faces"] == lod.n_faces
+
+
+def test_both_textures_load_with_the_right_colour_spaces(static_import):
+    _asset, report = static_import
+    (material,) = report["materials"]
+    images = {img["role"]: img for img in material["images"]}
+    assert set(images) == {"base_color", "normal"}
+    assert images["base_color"]["colorspace"] == "sRGB"
+    assert images["normal"]["colorspace"] == "Non-Color"
+    for img in images.values():
+        assert img["loaded"] and img["size"] == [16, 16], img
+        assert Path(img["file"]).is_file()
+
+
+def test_rotating_the_jaw_moves_the_mouth_and_nothing_far_away(static_import):
+    _asset, report = static_import
+    jaw = report["jaw_test"]
+    assert jaw["n_dominant"] > 0 and jaw["n_free"] > 0
+    # mouth vertices travel millimetres to centimetres for a 0.3 rad jaw rotation
+    assert 0.002 < jaw["dominant_max_m"] < 0.1
+    assert jaw["dominant_mean_m"] > 0.001
+    assert jaw["free_max_m"] < 1e-6
+
+
+def test_animated_usd_plays_in_blender_as_the_reference_deformation(tmp_path):
+    """Frame range and actions arrive, and Blender's evaluated mesh matches the pipeline's own LBS."""
+    asset = build_asset(tmp_path)
+    sequence = demo_sequence()
+    usd = export_usd(asset, tmp_path / "anim" / f"{asset.asset_id}.usdc", animation=sequence)
+    frames = [0, 4, 9]
+    report = run_blender_check(usd, "--frames", ",".join(map(str, frames)))
+    anim = report["animation"]
+    assert anim is not None, "the armature and shape keys carry actions"
+    assert anim["frame_end"] - anim["frame_start"] == sequence.n_frames - 1
+    assert anim["fps"] == pytest.approx(sequence.fps)
+    assert {a["owner"] for a in anim["actions"]} >= {"Skel"}
+    assert all(a["fcurves"] > 0 for a in anim["actions"])
+    worst = reference_deviation(report, asset, sequence, frames)
+    assert worst < 1e-5, f"Blender deviates from the reference LBS by {worst * 1000:.4f} mm"
+
+
+def reference_deviation(report: dict, asset: AvatarAsset, sequence: FlameSequence, frames: list[int]) -> float:
+    """Largest distance (m) between Blender's evaluated points and the pipeline's own LBS."""
+    lod = asset.lods[0]
+    rest = np.asarray(report["rest_points"])
+    dist = np.linalg.norm(rest[:, None, :] - lod.points[None].astype(np.float64), axis=2)
+    src = np.argmin(dist, axis=1)  # Blender vertex -> asset point (glTF splits seams)
+    assert dist[np.arange(len(rest)), src].max() < 1e-6
+    worst = 0.0
+    for f in frames:
+        got = np.asarray(report["frame_points"][str(f)])
+        expected = skin_lod(lod, asset.skeleton, sequence.theta(f), sequence.expression[f])[src]
+        worst = max(worst, float(np.abs(got - expected).max()))
+    return worst
+
+
+def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(tmp_path):
+    """The engine deliverable through a real glTF client (Blender's Khronos importer)."""
+    asset = build_asset(tmp_path)
+    sequence = demo_sequence()
+    glb = export_glb(asset, tmp_path / "glb" / f"{asset.asset_id}.glb", animation=sequence)
+    frames = [0, 4, 9]
+    report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
+    assert {b["name"] for b in report["bones"]} == set(JOINT_NAMES)
+    assert sorted(report["vertex_groups"]) == sorted(JOINT_NAMES)
+    keys = [k["name"] for k in report["shape_keys"] if k["name"] != report["basis"]]
+    lod = asset.lods[0]
+    assert keys == [n for s in lod.blendshapes for n in split_names(s)]
+    (material,) = report["materials"]
+    spaces = {img["role"]: img["colorspace"] for img in material["images"] if img["loaded"]}
+    assert spaces == {"base_color": "sRGB", "normal": "Non-Color"}
+    assert report["jaw_test"]["dominant_max_m"] > 0.002 and report["jaw_test"]["free_max_m"] < 1e-6
+    worst = reference_deviation(report, asset, sequence, frames)
+    assert worst < 1e-5, f"Blender's glTF import deviates from the reference LBS by {worst * 1000:.4f} mm"
+
+
+def split_names(shape) -> list[str]:
+    """The names a blendshape gets in split mode."""
+    return [f"{shape.name}_pos", f"{shape.name}_neg"] if shape.group in ("expression", "pose") else [shape.name]

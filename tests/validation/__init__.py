@@ -1,0 +1,1 @@
+"""Tests of ``pipeline.validation`` (a package, so its module names do not clash with tests/cli)."""
