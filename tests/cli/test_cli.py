@@ -25,3 +25,25 @@ def test_bad_flame_model_path_is_one_line(tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "none.pkl" in err and "not found" in err
+
+
+class _TouchPayload:
+    def __init__(self, target):
+        self.target = target
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.target}",))
+
+
+def test_malicious_flame_model_exits_2_and_its_payload_never_runs(tmp_path, capsys):
+    import pickle
+
+    target = tmp_path / "pwned"
+    evil = tmp_path / "generic_model.pkl"
+    evil.write_bytes(pickle.dumps({"v_template": _TouchPayload(target)}, protocol=2))
+    code = main(["head", "export", "--out", str(tmp_path / "h.ply"), "--flame-model", str(evil)])
+    assert code == 2
+    assert "refused global" in capsys.readouterr().err
+    assert not target.exists() and not (tmp_path / "h.ply").exists()

@@ -270,10 +270,17 @@ def test_face_mask_covers_the_face_only(m: dict[str, np.ndarray], lm: dict[str, 
     assert not mask[m["part_ids"] > 0].any()
 
 
-@pytest.mark.skipif(not os.environ.get("ANNY_WHEEL"), reason="set ANNY_WHEEL to the anny-0.6.2 wheel to rebuild")
 def test_rebuild_is_byte_identical(tmp_path: Path) -> None:
+    """The committed npz is exactly what the build script makes from the anny wheel.
+
+    CI downloads the wheel (.ci/run sets ANNY_WHEEL) and fails without it; elsewhere it skips.
+    """
     from pipeline.model.build_embedded import main
 
+    if not os.environ.get("ANNY_WHEEL"):
+        if os.environ.get("CI") == "true":
+            pytest.fail("ANNY_WHEEL is not set: .ci/run downloads anny==0.6.2 and sets it")
+        pytest.skip("set ANNY_WHEEL to the anny-0.6.2 wheel (pip download --no-deps anny==0.6.2) to rebuild")
     out = tmp_path / "head_model.npz"
     assert main(["--wheel", os.environ["ANNY_WHEEL"], "--out", str(out)]) == 0
     assert out.read_bytes() == NPZ.read_bytes()
