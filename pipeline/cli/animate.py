@@ -26,7 +26,9 @@ _HELP = (
 )
 
 
-@app.command("animate", help=_HELP)
+@app.command(
+    "animate", help=_HELP, short_help="Animate an exported asset with a FLAME sequence, ARKit CSV or the demo."
+)
 def animate(
     asset: Path = typer.Argument(..., help="Exported asset (.usd/.usda/.usdc/.usdz) from the USD exporter."),
     flame: str = typer.Option(..., "--flame", help="FLAME .npz/.json sequence, an ARKit .csv, or 'demo'."),

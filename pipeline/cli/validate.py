@@ -77,7 +77,7 @@ def _summary(report: Report) -> None:
         console.print(f"... and {len(errors) - 50} more errors (see --json/--junit)", markup=False)
 
 
-@app.command("validate", help=_HELP)
+@app.command("validate", help=_HELP, short_help="Check exported USD/glTF assets (the CI gate); JUnit and JSON reports.")
 def validate(
     paths: list[Path] = typer.Argument(
         ..., help="Asset files or directories to search.", show_default=False, metavar="PATH"

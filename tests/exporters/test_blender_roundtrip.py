@@ -22,7 +22,8 @@ from exporters.usd import export_usd
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset
 from pipeline.geometry.skinning import skin_lod
-from pipeline.testing.toy_asset import toy_asset
+from pipeline.head_asset import head_asset
+from pipeline.model.head_model import load_head_model
 
 REPO = Path(__file__).resolve().parents[2]
 CHECK_SCRIPT = Path(__file__).with_name("blender_check.py")
@@ -31,8 +32,8 @@ JAW_ANGLE = 0.3  # radians
 
 
 def build_asset(folder: Path) -> AvatarAsset:
-    """The asset under test (swap for the real head when it exists)."""
-    return toy_asset(folder / "textures")
+    """The asset under test: the embedded MakeHuman head with a random identity, two LODs."""
+    return head_asset(load_head_model(), folder / "textures", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
 
 
 def demo_sequence(n_frames: int = 10) -> FlameSequence:
@@ -110,7 +111,7 @@ def test_both_textures_load_with_the_right_colour_spaces(static_import):
     assert images["base_color"]["colorspace"] == "sRGB"
     assert images["normal"]["colorspace"] == "Non-Color"
     for img in images.values():
-        assert img["loaded"] and img["size"] == [16, 16], img
+        assert img["loaded"] and img["size"] == [64, 64], img
         assert Path(img["file"]).is_file()
 
 
