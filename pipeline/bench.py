@@ -20,6 +20,8 @@ from typing import Any
 BENCHES: dict[str, str] = {
     "flame": "pipeline.bench:bench_flame",
     "render": "pipeline.render.bench:bench_render",
+    "model": "pipeline.model.bench_model:bench_model",
+    "prepare": "pipeline.data.prepare:bench_prepare",
 }
 
 

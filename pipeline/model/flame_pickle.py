@@ -52,6 +52,10 @@ def _register_defaults() -> None:
         _allow(mod, "_reconstruct", _reconstruct)
         _allow(mod, "scalar", _numpy_scalar)
     _allow("_codecs", "encode", _latin1_encode)
+    from numpy._core.numeric import _frombuffer  # protocol-5 pickles of arrays
+
+    for mod in ("numpy.core.numeric", "numpy._core.numeric"):
+        _allow(mod, "_frombuffer", _frombuffer)
     _allow("numpy", "ndarray", np.ndarray)
     _allow("numpy", "dtype", np.dtype)
     _allow("copy_reg", "_reconstructor", copyreg._reconstructor)
