@@ -10,7 +10,12 @@ model:
   head_model: null  # null: $FLAME_MODEL_PATH, then the embedded MakeHuman-based head
   checkpoint: null  # null: the embedded GANHead checkpoint
 source:
-  mode: sample      # sample | fit | head
+  # For now `head`: the crowd is the embedded head model with a random identity (β) and skin tone
+  # per avatar, so `ganhead run` works on a fresh machine with no GANHead checkpoint. Switch to
+  # `sample` once a trained checkpoint and the model-side stages (extract ... rig) exist.
+  # In head mode lod0 is the head model's own mesh (8,792 triangles), each smaller lod.faces budget
+  # adds a LOD, and bake.texture_sizes[0] sizes the lod0/lod1 textures (halved after); extract is unused.
+  mode: head        # sample | fit | head
   truncation: 0.7
 extract:
   resolution: 256
@@ -29,6 +34,13 @@ export:
 preview:
   enabled: true
   size: 256
+validate:
+  suite: null       # rule keywords as for `ganhead validate --suite`; null: every rule
+  usd_checks: true  # also OpenUSD's own validators
+stages:
+  extra: []         # plug-in stages (entry points in group ganhead.stages) to add to the graph
+  settings: {}      # their settings, by stage name
 executor:
   kind: local
   workers: null     # null: one per core
+  ray_address: null # kind ray: null starts Ray on this machine; or auto / ray://host:10001

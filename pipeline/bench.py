@@ -22,6 +22,7 @@ BENCHES: dict[str, str] = {
     "render": "pipeline.render.bench:bench_render",
     "model": "pipeline.model.bench_model:bench_model",
     "prepare": "pipeline.data.prepare:bench_prepare",
+    "run": "pipeline.runner.bench:bench_run",
 }
 
 

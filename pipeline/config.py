@@ -8,6 +8,7 @@ editors can complete and check config files. Unknown keys are errors. YAML is re
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -17,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pipeline.errors import UserError
 
 SCHEMA_PATH = Path("schemas") / "config.schema.json"  # relative to the repository root
+ID_DIGITS = 5  # avatar ids are <prefix>_<index>, the index zero-padded to this width (count ≤ 100000)
 
 
 class ConfigFieldError(ValueError):
@@ -42,6 +44,32 @@ class BatchSettings(_Section):
         pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$",
         description="Prefix of avatar ids (letters, digits, underscore; it becomes file and USD prim names).",
     )
+    only: list[str] = Field(
+        default_factory=list,
+        description="Avatar ids to build (e.g. avatar_00003); the others keep their finished results. "
+        "Empty: every avatar.",
+    )
+
+    def avatar_id(self, index: int) -> str:
+        """The sanitised id of avatar ``index``: ``<id_prefix>_<index, 5 digits>`` (a file and USD prim name)."""
+        if not 0 <= index < self.count:
+            raise ValueError(f"avatar index {index} is outside the batch (count {self.count})")
+        return f"{self.id_prefix}_{index:0{ID_DIGITS}d}"
+
+    def ids(self) -> list[str]:
+        """Every avatar id of the batch, in index order."""
+        return [self.avatar_id(i) for i in range(self.count)]
+
+    @model_validator(mode="after")
+    def _only_names_batch_ids(self) -> BatchSettings:
+        for i, name in enumerate(self.only):
+            match = re.fullmatch(rf"{re.escape(self.id_prefix)}_(\d{{{ID_DIGITS}}})", name)
+            if match is None or int(match.group(1)) >= self.count:
+                last = self.avatar_id(self.count - 1)
+                raise ConfigFieldError(
+                    f"only[{i}]", f"{name!r} is not an avatar of this batch (expected {self.avatar_id(0)} … {last})"
+                )
+        return self
 
 
 class ModelSettings(_Section):
@@ -165,11 +193,48 @@ class PreviewSettings(_Section):
     size: int = Field(256, ge=64, le=2048, description="Thumbnail size in pixels.")
 
 
+class ValidateSettings(_Section):
+    """Validation of every exported asset (a failure stops that avatar's later stages)."""
+
+    suite: str | None = Field(
+        None,
+        description="Comma-separated rule keywords as for `ganhead validate --suite` (e.g. ci); empty: every rule.",
+    )
+    usd_checks: bool = Field(True, description="Also run OpenUSD's own validators (the usdchecker equivalent).")
+
+
+class StagesSettings(_Section):
+    """Plug-in stages (entry-point group ``ganhead.stages``) added to each avatar's stage graph."""
+
+    extra: list[str] = Field(
+        default_factory=list,
+        description="Names of registered stages to add to the graph (see `ganhead stages list`); "
+        "their declared inputs place them.",
+    )
+    settings: dict[str, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Settings per plug-in stage name, checked against that stage's own Settings model.",
+    )
+
+    @field_validator("extra")
+    @classmethod
+    def _unique(cls, v: list[str]) -> list[str]:
+        for i, name in enumerate(v):
+            if name in v[:i]:
+                raise ConfigFieldError(f"[{i}]", f"stage {name!r} is listed twice")
+        return v
+
+
 class ExecutorSettings(_Section):
     """Where the work runs."""
 
     kind: Literal["local", "ray"] = Field("local", description="local process pool, or Ray (extra 'ray').")
     workers: int | None = Field(None, ge=1, le=512, description="Parallel workers; empty: the number of cores.")
+    ray_address: str | None = Field(
+        None,
+        description="Ray cluster to use (auto, ray://host:10001); its nodes must see the output folder at the "
+        "same path. Empty: start Ray on this machine.",
+    )
 
 
 class Config(_Section):
@@ -183,6 +248,10 @@ class Config(_Section):
     bake: BakeSettings = Field(default_factory=BakeSettings, description="Texture baking.")
     export: ExportSettings = Field(default_factory=ExportSettings, description="Asset files.")
     preview: PreviewSettings = Field(default_factory=PreviewSettings, description="Previews.")
+    validate_: ValidateSettings = Field(
+        default_factory=ValidateSettings, alias="validate", description="Validation of the exported assets."
+    )
+    stages: StagesSettings = Field(default_factory=StagesSettings, description="Plug-in stages.")
     executor: ExecutorSettings = Field(default_factory=ExecutorSettings, description="Execution.")
 
     @model_validator(mode="after")
@@ -284,4 +353,4 @@ def schema_text() -> str:
 
 def effective_yaml(config: Config) -> str:
     """The effective settings (defaults filled in) as YAML."""
-    return yaml.safe_dump(json.loads(config.model_dump_json()), sort_keys=False)
+    return yaml.safe_dump(json.loads(config.model_dump_json(by_alias=True)), sort_keys=False)

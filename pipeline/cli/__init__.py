@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, config_cmd, head, validate
+from pipeline.cli import animate, bench, config_cmd, head, run, stages, validate
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
 
@@ -28,11 +28,13 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show full traceback
     state.debug = debug
 
 
+app.add_typer(run.app)
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(head.app, name="head")
 app.add_typer(bench.app, name="bench")
 app.add_typer(validate.app)
 app.add_typer(animate.app)
+app.add_typer(stages.app, name="stages")
 
 
 def main(argv: list[str] | None = None) -> int:

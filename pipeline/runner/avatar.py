@@ -1,0 +1,179 @@
+"""One avatar through the stage graph: cache lookups, stage runs, failure isolation, publishing.
+
+`run_avatar` is what every executor runs (in this process, a pool worker or a Ray task). It
+takes a picklable `AvatarJob` and returns a plain, JSON-ready result dict (the avatar's manifest
+entry). It never raises for a stage's failure: the error is recorded and the avatar stops there.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pipeline.runner.cache import ArtifactCache, canonical_json, sha256_hex, stage_key
+from pipeline.runner.publish import publish, unpublish
+from pipeline.runner.stage import AVATAR, Artifact, AvatarSpec, Stage, StageContext, StageFailed, StageSettings
+
+CACHE_DIR = ".cache"
+
+
+@dataclass(frozen=True)
+class ModelFiles:
+    """The model files a batch uses, and their hash (part of every cache key).
+
+    Attributes:
+        head_model: the FLAME-layout head model file, or None for ``$FLAME_MODEL_PATH``/embedded.
+        hash: sha256 over the used files' digests.
+    """
+
+    head_model: Path | None
+    hash: str
+
+    def resources(self) -> dict[str, Any]:
+        """Loaders of the shared objects stages may ask for (`StageContext.resource`)."""
+        return {"head_model": functools.partial(_head_model, self.head_model, self.hash)}
+
+
+def model_hash(head_model_sha256: str) -> str:
+    """The model hash of a graph that uses the head model file with this sha256."""
+    return sha256_hex(canonical_json({"head_model": head_model_sha256}))
+
+
+@functools.lru_cache(maxsize=2)
+def _head_model(path: Path | None, expected: str) -> Any:
+    """The head model, loaded once per process; it must be the file the run's cache keys name.
+
+    Raises:
+        RuntimeError: the file this process finds differs from the one the run hashed.
+    """
+    from pipeline.model.head_model import load_head_model
+
+    model = load_head_model(path)
+    if model_hash(model.sha256) != expected:
+        raise RuntimeError(f"head model {model.source}: differs from the file this run started with")
+    return model
+
+
+@dataclass(frozen=True)
+class AvatarJob:
+    """Everything needed to build one avatar anywhere (picklable).
+
+    Attributes:
+        spec: the avatar.
+        stages: stage classes in run order.
+        settings: stage name → its settings.
+        out: the run's output folder (``OUT``); the cache is ``OUT/.cache``.
+        model: the model files.
+        force: rerun every stage even when its result is cached.
+        probe: only look results up; stop (status ``pending``) at the first missing one.
+    """
+
+    spec: AvatarSpec
+    stages: tuple[type[Stage], ...]
+    settings: dict[str, StageSettings]
+    out: Path
+    model: ModelFiles
+    force: bool = False
+    probe: bool = False
+
+
+def avatar_artifact(spec: AvatarSpec) -> Artifact:
+    """The root artifact ``avatar``: the spec's facts, hashed."""
+    facts = spec.facts()
+    return Artifact(AVATAR, sha256_hex(canonical_json(facts)), None, facts, {})
+
+
+def _same_size(delivered: Path, cached: Path) -> bool:
+    try:
+        return delivered.stat().st_size == cached.stat().st_size
+    except OSError:
+        return False
+
+
+def describe_error(err: BaseException) -> str:
+    """``Type: first line of the message (at file.py:line)``: one line for the manifest."""
+    lines = str(err).strip().splitlines()
+    frames = traceback.extract_tb(err.__traceback__)
+    where = f" (at {Path(frames[-1].filename).name}:{frames[-1].lineno})" if frames else ""
+    return f"{type(err).__name__}: {lines[0] if lines else ''}{where}"
+
+
+def run_avatar(job: AvatarJob) -> dict[str, Any]:
+    """Build one avatar (or, with ``probe``, report how far its cached results reach).
+
+    Returns:
+        ``id``, ``index``, ``seed``, ``source``, ``scan``, ``status`` (``ok``, ``failed`` or
+        ``pending``), ``error`` (one line or None), ``issues`` (validation issue ids),
+        ``stages`` (name → ``key``, ``cached``, ``seconds``, ``ran``), ``artifacts`` (name →
+        ``hash``, ``path`` relative to OUT, ``meta``) and ``published`` (path relative to
+        ``OUT/<id>`` → sha256) for a complete avatar.
+    """
+    spec = job.spec
+    cache = ArtifactCache(job.out / CACHE_DIR)
+    artifacts: dict[str, Artifact] = {AVATAR: avatar_artifact(spec)}
+    result: dict[str, Any] = {
+        **spec.facts(),
+        "status": "ok",
+        "error": None,
+        "issues": [],
+        "stages": {},
+        "artifacts": {},
+        "published": {},
+    }
+    resources = job.model.resources()
+    for stage in job.stages:
+        settings = job.settings[stage.name]
+        key, facts = stage_key(stage, settings, {i: artifacts[i].hash for i in stage.inputs}, job.model.hash)
+        entry = None if job.force and not job.probe else cache.lookup(stage.name, key)
+        info: dict[str, Any] = {"key": key, "cached": entry is not None, "seconds": 0.0, "ran": False}
+        result["stages"][stage.name] = info
+        if entry is None:
+            if job.probe:
+                result["status"] = "pending"
+                return result
+            work = cache.workspace(stage.name, key)
+            ctx = StageContext(spec, work, job.model.hash, resources)
+            start = time.perf_counter()
+            try:
+                outputs = stage().run({i: artifacts[i] for i in stage.inputs}, settings, ctx)
+                entry = cache.commit(stage, key, facts, work, outputs, time.perf_counter() - start)
+            except StageFailed as failed:
+                entry = cache.commit(stage, key, facts, work, None, time.perf_counter() - start, failed)
+            except Exception as err:  # noqa: BLE001 - one avatar's crash must not stop the batch
+                cache.discard(work)
+                info.update(seconds=round(time.perf_counter() - start, 4), ran=True)
+                error = f"stage {stage.name}: {describe_error(err)}"
+                result.update(status="failed", error=error, failed_stage=stage.name)
+                unpublish(job.out / spec.id)
+                return result
+            info["ran"] = True
+        info["seconds"] = round(entry.seconds, 4)
+        if entry.failure is not None:
+            result.update(
+                status="failed",
+                error=f"stage {stage.name}: {entry.failure['message']}",
+                issues=entry.failure["issues"],
+                failed_stage=stage.name,
+            )
+            result["failed_entry"] = entry.path.relative_to(job.out).as_posix() if entry.path else None
+            if not job.probe:
+                unpublish(job.out / spec.id)
+            return result
+        for name, art in entry.outputs.items():
+            artifacts[name] = art
+            rel = art.path.relative_to(job.out).as_posix() if art.path else None
+            result["artifacts"][name] = {"hash": art.hash, "path": rel, "meta": art.meta}
+    published = [artifacts[name] for stage in job.stages for name in stage.publish]
+    if job.probe:
+        folder = job.out / spec.id
+        if not all(_same_size(folder / rel, art.path / rel) for art in published for rel in art.files):
+            result["status"] = "pending"
+            return result
+        result["published"] = {rel: d for art in published for rel, d in sorted(art.files.items())}
+        return result
+    result["published"] = publish(job.out / spec.id, published)
+    return result

@@ -1,0 +1,229 @@
+"""`run_batch`: a batch job from config to ``OUT/`` (manifest, assets, previews, contact sheet).
+
+1. Plan: the stage graph for ``source.mode`` and every stage's settings (`pipeline.runner.graph`);
+   the model files and their hash. Any problem here is a `UserError` before work starts.
+2. Lock ``OUT/.cache``, delete what a killed run left half-done (workspaces, temporary files).
+3. Build every selected avatar with the executor; avatars outside ``batch.only`` are only looked
+   up in the cache. Each result goes into ``OUT/manifest.json`` as it arrives.
+4. Draw the contact sheet from the finished avatars' thumbnails.
+
+Per-avatar seeds: ``sha256("ganhead-avatar:<batch seed>:<index>")``, first 4 bytes, 31 bits.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from pipeline.config import Config
+from pipeline.errors import UserError
+from pipeline.runner.avatar import CACHE_DIR, AvatarJob, ModelFiles, model_hash, run_avatar
+from pipeline.runner.cache import ArtifactCache, canonical_json, file_sha256, sha256_hex
+from pipeline.runner.executors import Executor, make_executor
+from pipeline.runner.graph import StageGraph, plan
+from pipeline.runner.manifest import build_manifest, manifest_entry, now, read_manifest, write_manifest
+from pipeline.runner.publish import sweep_partials
+from pipeline.runner.registry import StageRegistry
+from pipeline.runner.stage import AvatarSpec
+
+CONTACT_SHEET = "contact_sheet.png"
+SHEET_MAX = 100  # avatars drawn on the contact sheet (the first ones in index order)
+_WRITE_EVERY_S = 2.0  # manifest rewrite interval for large batches (every result for small ones)
+_SMALL_BATCH = 256
+
+
+class Progress(Protocol):
+    """What `run_batch` reports while it works (the CLI draws rich progress bars from it)."""
+
+    def start(self, total: int, stages: list[str]) -> None:
+        """``total`` avatars will be reported; ``stages`` is the graph in run order."""
+
+    def avatar_done(self, entry: Mapping[str, Any]) -> None:
+        """One avatar finished (its manifest entry)."""
+
+
+@dataclass
+class BatchResult:
+    """What a batch run did.
+
+    Attributes:
+        out: the output folder.
+        manifest: the manifest as written.
+        graph: the stage graph used.
+        seconds: wall time.
+    """
+
+    out: Path
+    manifest: dict[str, Any]
+    graph: StageGraph
+    seconds: float
+
+    @property
+    def avatars(self) -> list[dict[str, Any]]:
+        """The manifest entries."""
+        return self.manifest["avatars"]
+
+    @property
+    def failed(self) -> list[str]:
+        """Ids of the avatars that failed."""
+        return [a["id"] for a in self.avatars if a["status"] == "failed"]
+
+    @property
+    def stage_runs(self) -> int:
+        """Stage runs that did work (not cache hits)."""
+        return int(self.manifest["summary"]["stage_runs"])
+
+
+def avatar_seed(batch_seed: int, index: int) -> int:
+    """Avatar ``index``'s seed, derived from the batch seed (31-bit, sha256-based, stable everywhere)."""
+    digest = hashlib.sha256(f"ganhead-avatar:{batch_seed}:{index}".encode()).digest()
+    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
+
+
+def avatar_specs(config: Config) -> list[AvatarSpec]:
+    """Every avatar of the batch."""
+    batch = config.batch
+    return [
+        AvatarSpec(batch.avatar_id(i), i, avatar_seed(batch.seed, i), config.source.mode) for i in range(batch.count)
+    ]
+
+
+def model_files(config: Config, source: str = "config") -> ModelFiles:
+    """The model files the graph uses, hashed.
+
+    Raises:
+        UserError: the head model file does not exist.
+    """
+    from pipeline.model.head_model import resolve_model_path
+
+    path, _ = resolve_model_path(config.model.head_model)
+    if not path.is_file():
+        raise UserError(f"{source}: model.head_model: {path}: file not found")
+    return ModelFiles(config.model.head_model, model_hash(file_sha256(path)))
+
+
+def _contact_sheet(
+    out: Path, entries: list[dict[str, Any]], title: str, previous: Mapping[str, Any] | None
+) -> dict | None:
+    """Draw ``OUT/contact_sheet.png`` unless the same thumbnails already made the one there."""
+    from pipeline.render.sheet import contact_sheet, save_png
+
+    shown = [e for e in entries if e["status"] == "ok" and "thumbnail" in e["files"]][:SHEET_MAX]
+    path = out / CONTACT_SHEET
+    if not shown:  # a sheet of an earlier run must not stand for this one
+        path.unlink(missing_ok=True)
+        return None
+    facts = {"title": title, "tiles": [[e["id"], e["hashes"][e["files"]["thumbnail"]]] for e in shown]}
+    key = sha256_hex(canonical_json(facts))
+    if previous and previous.get("key") == key and path.is_file() and file_sha256(path) == previous.get("sha256"):
+        return dict(previous)
+    import numpy as np
+    from PIL import Image
+
+    images = []
+    for e in shown:
+        with Image.open(out / e["files"]["thumbnail"]) as img:
+            images.append(np.asarray(img.convert("RGB")))
+    columns = 4 if len(images) <= 16 else int(np.ceil(np.sqrt(len(images))))
+    save_png(path, contact_sheet(images, [e["id"] for e in shown], columns=columns, title=title))
+    return {"file": CONTACT_SHEET, "sha256": file_sha256(path), "key": key, "avatars": len(shown)}
+
+
+def run_batch(
+    config: Config,
+    out: str | Path,
+    *,
+    registry: StageRegistry | None = None,
+    executor: Executor | None = None,
+    force: bool = False,
+    progress: Progress | None = None,
+    source: str = "config",
+) -> BatchResult:
+    """Run a batch job.
+
+    Args:
+        config: the validated job (``batch.only`` limits which avatars are built).
+        out: the output folder (created).
+        registry: the stages (default: built-ins + ``ganhead.stages`` entry points).
+        executor: where avatars are built (default: from ``config.executor``).
+        force: rerun every stage of the selected avatars, ignoring cached results.
+        progress: receives a call per finished avatar.
+        source: the config's file name, for messages.
+
+    Returns:
+        what was done; ``result.failed`` lists the avatars that failed (the batch went on past them).
+
+    Raises:
+        UserError: a config the graph cannot run, a missing model file, a folder in use.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    registry = registry if registry is not None else StageRegistry()
+    graph, settings = plan(config, registry, source)
+    model = model_files(config, source)
+    if executor is None:
+        executor = make_executor(config.executor.kind, config.executor.workers, config.executor.ray_address)
+    specs = avatar_specs(config)
+    selected = set(config.batch.only) or {s.id for s in specs}
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    cache = ArtifactCache(out / CACHE_DIR)
+    header = {
+        "config": {"file": source, "hash": sha256_hex(canonical_json(config.model_dump(mode="json", by_alias=True)))},
+        "model_hash": model.hash,
+        "batch": {
+            "count": config.batch.count,
+            "seed": config.batch.seed,
+            "id_prefix": config.batch.id_prefix,
+            "source": config.source.mode,
+            "only": sorted(config.batch.only),
+        },
+        "stages": graph.names,
+        "executor": {"kind": config.executor.kind, "workers": executor.workers},
+        "started": now(),
+    }
+    with cache.lock():
+        cache.clean_tmp()
+        sweep_partials(out)
+        previous = read_manifest(out)
+        jobs = {
+            s.id: AvatarJob(s, graph.stages, settings, out, model, force=force, probe=s.id not in selected)
+            for s in specs
+        }
+        entries = {s.id: manifest_entry({**s.facts(), "status": "pending"}) for s in specs}
+        if progress is not None:
+            progress.start(len(selected), graph.names)
+        for job in jobs.values():  # avatars outside --only: what the cache already holds
+            if job.probe:
+                entries[job.spec.id] = manifest_entry(run_avatar(job))
+        last_write = 0.0
+
+        def write(final: bool = False, sheet: Mapping[str, Any] | None = None) -> dict[str, Any]:
+            nonlocal last_write
+            doc = build_manifest({**header, "finished": now() if final else None}, entries.values(), sheet)
+            if final or len(entries) <= _SMALL_BATCH or time.monotonic() - last_write > _WRITE_EVERY_S:
+                write_manifest(out, doc)
+                last_write = time.monotonic()
+            return doc
+
+        write()
+        try:
+            for result in executor.run([j for j in jobs.values() if not j.probe]):
+                entries[result["id"]] = manifest_entry(result)
+                write()
+                if progress is not None:
+                    progress.avatar_done(entries[result["id"]])
+        finally:
+            write()  # what is done stays recorded, even on Ctrl-C
+        sheet = None
+        if config.preview.enabled:
+            title = f"ganhead run: {config.batch.count} avatars, seed {config.batch.seed}, source {config.source.mode}"
+            prev_sheet = (previous or {}).get("contact_sheet")
+            sheet = _contact_sheet(out, sorted(entries.values(), key=lambda e: e["index"]), title, prev_sheet)
+        manifest = write(final=True, sheet=sheet)
+    return BatchResult(out, manifest, graph, time.perf_counter() - start)

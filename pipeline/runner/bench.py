@@ -1,0 +1,108 @@
+"""`bench_run`: batch throughput (avatars/minute) with 1 and 2 workers, and per-stage times.
+
+Each measurement is a cold run (empty output folder) of the same small batch, so it includes
+worker start-up, exactly as a user's first ``ganhead run`` does. Reported, never asserted.
+``machine_speedup_2w`` calibrates the numbers: the speed-up two processes of a pure-Python loop
+get on this machine at the time (on shared cores it is well below 2, and so is any pipeline's).
+"""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from pipeline.config import Config, config_from_dict
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (pool workers)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _spin(n: int = 4_000_000) -> int:
+    total = 0
+    for i in range(n):
+        total += i & 7
+    return total
+
+
+def machine_speedup(processes: int = 2) -> float:
+    """Throughput of ``processes`` processes spinning a pure-Python loop relative to one."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    start = time.perf_counter()
+    for _ in range(processes):
+        _spin()
+    serial = time.perf_counter() - start
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(abs, range(processes)))  # start the workers before timing
+        start = time.perf_counter()
+        list(pool.map(_spin, [4_000_000] * processes))
+        parallel = time.perf_counter() - start
+    return serial / parallel
+
+
+def bench_config(count: int, overrides: dict[str, Any] | None = None) -> Config:
+    """The benchmarked job: the default settings in ``head`` mode, ``count`` avatars."""
+    data: dict[str, Any] = {"batch": {"count": count}, "source": {"mode": "head"}}
+    for key, value in (overrides or {}).items():
+        data[key] = {**data.get(key, {}), **value}
+    return config_from_dict(data, "bench")
+
+
+def bench_run(
+    count: int = 4, workers: tuple[int, ...] = (1, 2), overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Avatars per minute for each worker count, the speed-up, and mean seconds per stage.
+
+    Args:
+        count: avatars per measured batch.
+        workers: the worker counts to measure (local process pool; 1 runs in this process).
+        overrides: config sections to override (e.g. ``{"bake": {"texture_sizes": [...]}}``).
+
+    Returns:
+        ``avatars``, ``avatars_per_min_<k>w`` and ``seconds_<k>w`` per worker count,
+        ``cpu_s_per_avatar_<k>w`` (CPU time, workers included), ``speedup_<k>w`` relative to the
+        first count and ``machine_speedup_<k>w`` (what ``k`` processes of plain Python get here
+        now), ``stage_<name>_s`` (mean over the avatars of
+        the first run) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
+    """
+    from pipeline.runner.batch import run_batch
+    from pipeline.runner.executors import LocalExecutor
+
+    config = bench_config(count, overrides)
+    report: dict[str, Any] = {
+        "avatars": count,
+        "lod_faces": list(config.lod.faces),
+        "texture_size": config.bake.texture_sizes[0],
+        "preview": config.preview.size,
+    }
+    base = None
+    for k in workers:
+        with tempfile.TemporaryDirectory(prefix="ganhead-bench-") as tmp:
+            cpu0 = _cpu_seconds()
+            start = time.perf_counter()
+            result = run_batch(config, Path(tmp) / "out", executor=LocalExecutor(k), source="bench")
+            seconds = time.perf_counter() - start
+            cpu = _cpu_seconds() - cpu0
+        report[f"cpu_s_per_avatar_{k}w"] = round(cpu / count, 2)
+        if result.failed:
+            raise RuntimeError(f"bench_run: avatars failed: {result.failed}")
+        rate = 60.0 * count / seconds
+        report[f"seconds_{k}w"] = round(seconds, 2)
+        report[f"avatars_per_min_{k}w"] = round(rate, 2)
+        if base is None:
+            base = rate
+            for name in result.graph.names:
+                times = [a["stages"][name]["seconds"] for a in result.avatars if a["stages"][name]["ran"]]
+                report[f"stage_{name}_s"] = round(statistics.fmean(times), 3) if times else None
+        else:
+            report[f"speedup_{k}w"] = round(rate / base, 2)
+            report[f"machine_speedup_{k}w"] = round(machine_speedup(k), 2)
+    return report

@@ -1,0 +1,96 @@
+"""Source stages: where each avatar comes from.
+
+``head`` (``source.mode: head``): the FLAME-layout head model itself, with a random identity β
+and skin tone drawn from the avatar's seed, turned into a rigged, textured `AvatarAsset` by
+`pipeline.head_asset.head_asset` (lod0 is the model's own mesh; every ``lod.faces`` budget
+below it adds a decimated LOD; textures of ``bake.texture_sizes[0]`` pixels for lod0 and lod1,
+halved for each further LOD). It needs no checkpoint. The ``sample`` and ``fit`` source stages
+belong here too once the model-side stages exist.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydantic import Field
+
+from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
+
+if TYPE_CHECKING:
+    from pipeline.config import Config
+
+# sRGB albedo of skin from very light to deep; an avatar's tone is a random point along this ramp
+SKIN_TONES = np.array(
+    [
+        [0.96, 0.82, 0.72],
+        [0.91, 0.73, 0.61],
+        [0.84, 0.63, 0.49],
+        [0.74, 0.54, 0.40],
+        [0.60, 0.41, 0.29],
+        [0.45, 0.30, 0.21],
+        [0.33, 0.22, 0.16],
+    ]
+)
+
+
+def skin_tone(seed: int) -> tuple[float, float, float]:
+    """The avatar's skin albedo (sRGB in [0, 1]) from its seed: a point on `SKIN_TONES`, slightly varied."""
+    rng = np.random.default_rng([seed, 1])
+    t = rng.uniform(0.0, len(SKIN_TONES) - 1)
+    i = min(int(t), len(SKIN_TONES) - 2)
+    tone = SKIN_TONES[i] * (1 - (t - i)) + SKIN_TONES[i + 1] * (t - i)
+    tone = tone * rng.uniform(0.97, 1.03, 3)
+    return tuple(float(round(c, 4)) for c in np.clip(tone, 0.0, 1.0))
+
+
+class HeadSettings(StageSettings):
+    """Settings of `HeadStage`."""
+
+    lod_faces: list[int] = Field(
+        default_factory=lambda: [30000, 10000, 3000, 800],
+        description="Triangle budgets (lod.faces); lod0 is the model's own mesh, each smaller budget adds a LOD.",
+    )
+    texture_size: int = Field(2048, ge=16, le=8192, description="lod0/lod1 texture size (bake.texture_sizes[0]).")
+    n_betas: int = Field(100, ge=1, le=300, description="Identity coefficients β drawn from N(0, I).")
+
+
+class HeadStage(Stage):
+    """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
+
+    name = "head"
+    version = 1
+    Settings = HeadSettings
+    inputs = (AVATAR,)
+    outputs = ("asset",)
+
+    @classmethod
+    def settings_from_config(cls, config: Config) -> HeadSettings:
+        return HeadSettings(lod_faces=list(config.lod.faces), texture_size=config.bake.texture_sizes[0])
+
+    def run(self, inputs: Mapping[str, Artifact], settings: HeadSettings, ctx: StageContext) -> dict[str, dict]:
+        from pipeline.head_asset import head_asset
+        from pipeline.runner.asset_io import save_asset
+
+        folder = ctx.output_dir("asset")
+        tone = skin_tone(ctx.avatar.seed)
+        asset = head_asset(
+            ctx.resource("head_model"),
+            folder / "textures",
+            asset_id=ctx.avatar.id,
+            betas_seed=ctx.avatar.seed,
+            n_betas=settings.n_betas,
+            lod_face_budgets=settings.lod_faces,
+            texture_size=settings.texture_size,
+            skin_tone=tone,
+        )
+        save_asset(asset, folder)
+        return {
+            "asset": {
+                "content_hash": asset.content_hash(),
+                "latent_hash": asset.metadata["latent_hash"],
+                "skin_tone": list(tone),
+                "lods": [{"name": lod.name, "points": lod.n_points, "faces": lod.n_faces} for lod in asset.lods],
+            }
+        }

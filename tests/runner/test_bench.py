@@ -1,0 +1,16 @@
+"""`bench_run` runs and reports its metrics (numbers are reported by ``ganhead bench``, never asserted)."""
+
+from __future__ import annotations
+
+from pipeline.runner import bench_run
+
+from .conftest import TINY
+
+
+def test_bench_run_reports_throughput_and_stage_times():
+    overrides = {k: TINY[k] for k in ("lod", "bake", "preview")}
+    report = bench_run(count=1, workers=(1,), overrides=overrides)
+    assert report["avatars"] == 1 and report["lod_faces"] == [2000, 500] and report["texture_size"] == 128
+    assert report["avatars_per_min_1w"] > 0 and report["seconds_1w"] > 0
+    for stage in ("head", "export", "validate", "preview"):
+        assert report[f"stage_{stage}_s"] > 0
