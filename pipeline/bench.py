@@ -23,6 +23,7 @@ BENCHES: dict[str, str] = {
     "model": "pipeline.model.bench_model:bench_model",
     "prepare": "pipeline.data.prepare:bench_prepare",
     "run": "pipeline.runner.bench:bench_run",
+    "train": "pipeline.training.trainer:bench_train",
 }
 
 

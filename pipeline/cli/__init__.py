@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, config_cmd, head, run, stages, validate
+from pipeline.cli import animate, bench, config_cmd, head, run, sample, stages, train, validate
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
 
@@ -35,6 +35,8 @@ app.add_typer(bench.app, name="bench")
 app.add_typer(validate.app)
 app.add_typer(animate.app)
 app.add_typer(stages.app, name="stages")
+app.add_typer(train.app)
+app.add_typer(sample.app)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,416 @@
+"""The prepared training cache, read for GANHead's two stages (reference/ganhead-architecture.md §5.1).
+
+Input: the folder written by ``ganhead data prepare`` (`pipeline.data.prepare`): ``index.json``
+and one ``<id>.npz`` per scan, in the head model's metric frame. Points are mapped to the model
+frame (``x = 6 · (x_m − origin)``, `pipeline.model.deformer.ModelFrame`) when a scan is loaded.
+
+Per step, as the reference's data module does:
+
+- the epoch holds ``items_per_scan`` (10) items per scan, shuffled once per epoch; a batch is
+  the next ``batch_size`` items, item // 10 being the scan (its code row);
+- stage 1, per scan: 2000 points drawn uniformly from the near-surface half of the stored
+  occupancy points and 250 from the uniform half, with labels and, for near-surface points, the
+  nearest head-model vertex whose W, P, E are the LBS pseudo-GT (kept within GANHead's radius,
+  0.316 of its ×6 units); plus the 4 × 5 jittered bone positions of the first-epoch bone loss;
+- stage 2, per scan: 2000 of the stored surface points with normals and colours (mapped from
+  [0, 1] to T's [−1, 1]).
+
+Every draw comes from a generator seeded by ``SeedSequence([seed, tag, stage, step])`` (and the
+epoch order by ``[seed, tag, stage, epoch]``), so a batch depends only on (seed, stage, step):
+that is what makes a resumed run continue exactly. Only the arrays a stage needs are kept in
+memory; W, P and E are not copied per scan (they are the head model's, looked up by vertex).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from pipeline.errors import UserError
+from pipeline.model.deformer import ModelFrame
+
+if TYPE_CHECKING:
+    from pipeline.model.fitting import FitTarget
+
+INDEX_NAME = "index.json"
+LBS_MAX_DISTANCE_M = 0.316 / 6.0  # GANHead's FlameLoss radius (sqrt 0.1 in its ×6 frame), metres
+TAG_ORDER = 1
+TAG_POINTS = 2
+STAGE1_KEYS = ("occ_points", "occ_labels", "near_lbs", "near_lbs_distance", "lbs_vertex", "betas", "expression", "pose")
+STAGE2_KEYS = ("surface_points", "surface_normals", "surface_colors", "betas", "expression", "pose")
+PARAM_KEYS = ("betas", "expression", "pose")
+
+
+@dataclass(frozen=True)
+class SamplingSpec:
+    """How many points a step draws per scan (reference §5.1).
+
+    Attributes:
+        near: stage-1 points from the near-surface half.
+        uniform: stage-1 points from the uniform half (2000 // 8).
+        surface: stage-2 surface samples.
+        items_per_scan: items of each scan per epoch.
+        lbs_max_distance_m: pseudo-GT kept for points closer than this to their vertex, metres.
+        bone_points: jittered points per bone for the first-epoch bone occupancy loss.
+        bone_jitter: std of the jitter along the bone (fraction of its length).
+    """
+
+    near: int = 2000
+    uniform: int = 250
+    surface: int = 2000
+    items_per_scan: int = 10
+    lbs_max_distance_m: float = LBS_MAX_DISTANCE_M
+    bone_points: int = 5
+    bone_jitter: float = 0.1
+
+
+@dataclass
+class Stage1Batch:
+    """Stage-1 samples of B scans (model frame).
+
+    Attributes:
+        index: (B,) int64 code rows.
+        points: (B, N, 3) float32 occupancy points in the scans' posed space.
+        labels: (B, N) float32 occupancy, 1 inside.
+        lbs_vertex: (B, N) int64 head-model vertex giving the pseudo-GT W, P, E (0 where unused).
+        lbs_mask: (B, N) bool, the pseudo-GT applies (near-surface point within the radius).
+        betas: (B, 100) float32 β.
+        expression: (B, 50) float32 ψ.
+        pose: (B, 15) float32 θ, axis-angle radians.
+        bone_t: (B, 4, K) float32 positions along the 4 non-root bones, in [0, 1].
+    """
+
+    index: torch.Tensor
+    points: torch.Tensor
+    labels: torch.Tensor
+    lbs_vertex: torch.Tensor
+    lbs_mask: torch.Tensor
+    betas: torch.Tensor
+    expression: torch.Tensor
+    pose: torch.Tensor
+    bone_t: torch.Tensor
+
+    def to(self, device: torch.device | str) -> Stage1Batch:
+        return Stage1Batch(**{k: v.to(device) for k, v in self.__dict__.items()})
+
+
+@dataclass
+class Stage2Batch:
+    """Stage-2 samples of B scans (model frame).
+
+    Attributes:
+        index: (B,) int64 code rows.
+        points: (B, M, 3) float32 surface points in the scans' posed space.
+        normals: (B, M, 3) float32 unit outward normals.
+        colors: (B, M, 3) float32 RGB in [−1, 1].
+        betas: (B, 100) float32 β.
+        expression: (B, 50) float32 ψ.
+        pose: (B, 15) float32 θ.
+    """
+
+    index: torch.Tensor
+    points: torch.Tensor
+    normals: torch.Tensor
+    colors: torch.Tensor
+    betas: torch.Tensor
+    expression: torch.Tensor
+    pose: torch.Tensor
+
+    def to(self, device: torch.device | str) -> Stage2Batch:
+        return Stage2Batch(**{k: v.to(device) for k, v in self.__dict__.items()})
+
+
+def step_rng(seed: int, tag: int, stage: int, counter: int) -> np.random.Generator:
+    """The generator of one (seed, tag, stage, step-or-epoch)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(tag), int(stage), int(counter)]))
+
+
+def read_index(root: Path) -> dict[str, Any]:
+    """``CACHE/index.json``.
+
+    Raises:
+        UserError: missing or malformed, naming the file and what to run.
+    """
+    path = root / INDEX_NAME
+    if not path.is_file():
+        raise UserError(f"{path}: not found; make the cache with `ganhead data prepare DATA --out {root}`")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(data, dict) or not isinstance(data.get("scans"), dict):
+        raise UserError(f"{path}: scans: expected an object mapping scan ids to records")
+    return data
+
+
+def load_prepared(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The named arrays of one ``<id>.npz`` (no pickles).
+
+    Raises:
+        UserError: unreadable file or a missing key.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            missing = [k for k in keys if k not in npz.files]
+            if missing:
+                raise UserError(f"{path}: missing key(s) {', '.join(missing)} (re-run `ganhead data prepare`)")
+            return {k: np.asarray(npz[k]) for k in keys}
+    except UserError:
+        raise
+    except Exception as err:  # zipfile / ValueError from a truncated or pickled file
+        raise UserError(f"{path}: not a readable prepared scan ({type(err).__name__}: {err})") from err
+
+
+def data_bounds(root: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Union of the scans' bounding boxes in a cache, metres (the stored uniform boxes, unpadded).
+
+    Raises:
+        UserError: no usable index, or a scan file without its box.
+    """
+    root = Path(root)
+    index = read_index(root)
+    padding = float(index.get("settings", {}).get("box_padding", 0.0))
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for scan_id in sorted(index["scans"]):
+        name = str(index["scans"][scan_id].get("file", f"{scan_id}.npz"))
+        if Path(name).name != name:
+            raise UserError(f"{root / INDEX_NAME}: scans.{scan_id}.file: {name!r} is not a file name")
+        box = load_prepared(root / name, ("box_min", "box_max"))
+        b_lo, b_hi = box["box_min"].astype(np.float64), box["box_max"].astype(np.float64)
+        pad = padding * float((b_hi - b_lo).max()) / (1.0 + 2.0 * padding)
+        lo, hi = np.minimum(lo, b_lo + pad), np.maximum(hi, b_hi - pad)
+    if not np.isfinite(lo).all():
+        raise UserError(f"{root / INDEX_NAME}: holds no prepared scans")
+    return lo, hi
+
+
+def data_frame(root: str | Path, margin: float = 0.9) -> ModelFrame:
+    """A model frame fitted to a cache: its scans' union box, centred, spans ±``margin`` on its longest side.
+
+    The reference frame (FLAME ×6 about the template) suits head-only scans; busts with shoulders
+    are wider than the generator's [−1, 1]³ there, and this frame keeps them inside.
+    """
+    lo, hi = data_bounds(root)
+    centre = 0.5 * (lo + hi)
+    scale = 2.0 * margin / float((hi - lo).max())
+    return ModelFrame(scale=scale, origin=(float(centre[0]), float(centre[1]), float(centre[2])))
+
+
+class TrainingCache:
+    """A prepared cache, sampled per step.
+
+    Args:
+        root: the cache folder (``index.json`` + ``<id>.npz``).
+        frame: the model frame (from the model being trained).
+        sampling: points per step.
+        max_resident: scans kept in memory at once (least recently used are dropped).
+
+    Raises:
+        UserError: no usable index or no scans.
+    """
+
+    def __init__(
+        self, root: str | Path, frame: ModelFrame, sampling: SamplingSpec = SamplingSpec(), max_resident: int = 512
+    ) -> None:
+        self.root = Path(root)
+        self.frame = frame
+        self.sampling = sampling
+        self.max_resident = max(1, int(max_resident))
+        index = read_index(self.root)
+        self.head_model_sha256 = str(index.get("head_model", {}).get("sha256", ""))
+        self.ids: list[str] = sorted(index["scans"])
+        if not self.ids:
+            raise UserError(f"{self.root / INDEX_NAME}: holds no prepared scans")
+        self._files = {}
+        for scan_id in self.ids:
+            name = str(index["scans"][scan_id].get("file", f"{scan_id}.npz"))
+            if Path(name).name != name or not name.endswith(".npz"):
+                raise UserError(f"{self.root / INDEX_NAME}: scans.{scan_id}.file: {name!r} is not a file name")
+            self._files[scan_id] = self.root / name
+        self._resident: OrderedDict[tuple[int, int], dict[str, np.ndarray]] = OrderedDict()
+        self._orders: dict[tuple[int, int, int], np.ndarray] = {}
+
+    @property
+    def n_scans(self) -> int:
+        return len(self.ids)
+
+    def steps_per_epoch(self, batch_size: int) -> int:
+        """Optimiser steps per epoch (``items_per_scan`` items per scan)."""
+        return math.ceil(self.sampling.items_per_scan * self.n_scans / batch_size)
+
+    # ------------------------------------------------------------------------------ scans
+    def _scan(self, row: int, stage: int) -> dict[str, np.ndarray]:
+        key = (row, stage)
+        if key in self._resident:
+            self._resident.move_to_end(key)
+            return self._resident[key]
+        path = self._files[self.ids[row]]
+        raw = load_prepared(path, STAGE1_KEYS if stage == 1 else STAGE2_KEYS)
+        scan = self._convert(path, raw, stage)
+        self._resident[key] = scan
+        while len(self._resident) > self.max_resident:
+            self._resident.popitem(last=False)
+        return scan
+
+    def _convert(self, path: Path, raw: dict[str, np.ndarray], stage: int) -> dict[str, np.ndarray]:
+        for key, size in (("betas", 100), ("expression", 50), ("pose", 15)):
+            if raw[key].shape != (size,):
+                raise UserError(f"{path}: {key}: expected shape ({size},), got {raw[key].shape}")
+        out = {k: raw[k].astype(np.float32) for k in PARAM_KEYS}
+        if stage == 1:
+            points, labels = raw["occ_points"], raw["occ_labels"]
+            if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2 or len(points) % 2:
+                raise UserError(f"{path}: occ_points: expected (2N, 3), got {points.shape}")
+            n = len(points) // 2
+            if labels.shape != (2 * n,) or raw["near_lbs"].shape != (n,) or raw["near_lbs_distance"].shape != (n,):
+                raise UserError(f"{path}: occ_labels / near_lbs: lengths do not match occ_points ({2 * n} points)")
+            vertex = raw["lbs_vertex"].astype(np.int64)[raw["near_lbs"].astype(np.int64)]
+            out["occ_points"] = np.asarray(self.frame.to_model(points.astype(np.float32)), np.float32)
+            out["occ_labels"] = labels.astype(np.float32)
+            out["near_vertex"] = vertex
+            out["near_mask"] = raw["near_lbs_distance"] < self.sampling.lbs_max_distance_m
+        else:
+            points = raw["surface_points"]
+            if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+                raise UserError(f"{path}: surface_points: expected (N, 3), got {points.shape}")
+            for key in ("surface_normals", "surface_colors"):
+                if raw[key].shape != points.shape:
+                    raise UserError(f"{path}: {key}: expected shape {points.shape}, got {raw[key].shape}")
+            out["surface_points"] = np.asarray(self.frame.to_model(points.astype(np.float32)), np.float32)
+            out["surface_normals"] = raw["surface_normals"].astype(np.float32)
+            out["surface_colors"] = (2.0 * raw["surface_colors"] - 1.0).astype(np.float32)
+        return out
+
+    # ------------------------------------------------------------------------------ batches
+    def rows(self, stage: int, step: int, batch_size: int, seed: int) -> np.ndarray:
+        """(B,) int64 scan rows of step ``step``: the next items of the per-epoch shuffled order."""
+        per_epoch = self.sampling.items_per_scan * self.n_scans
+        rows = []
+        for k in range(batch_size):
+            position = step * batch_size + k
+            epoch, offset = divmod(position, per_epoch)
+            key = (stage, epoch, seed)
+            if key not in self._orders:
+                if len(self._orders) > 4:
+                    self._orders.clear()
+                self._orders[key] = step_rng(seed, TAG_ORDER, stage, epoch).permutation(per_epoch)
+            rows.append(int(self._orders[key][offset]) // self.sampling.items_per_scan)
+        return np.asarray(rows, np.int64)
+
+    def stage1_batch(self, step: int, batch_size: int, seed: int) -> Stage1Batch:
+        """The stage-1 batch of ``step`` (deterministic in seed and step)."""
+        rows = self.rows(1, step, batch_size, seed)
+        rng = step_rng(seed, TAG_POINTS, 1, step)
+        s = self.sampling
+        fields: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "labels", "vertex", "mask", *PARAM_KEYS)}
+        for row in rows:
+            scan = self._scan(int(row), 1)
+            n = len(scan["occ_points"]) // 2
+            near = rng.integers(0, n, size=s.near)
+            uniform = n + rng.integers(0, n, size=s.uniform)
+            pick = np.concatenate([near, uniform])
+            fields["points"].append(scan["occ_points"][pick])
+            fields["labels"].append(scan["occ_labels"][pick])
+            fields["vertex"].append(np.concatenate([scan["near_vertex"][near], np.zeros(s.uniform, np.int64)]))
+            fields["mask"].append(np.concatenate([scan["near_mask"][near], np.zeros(s.uniform, bool)]))
+            for k in PARAM_KEYS:
+                fields[k].append(scan[k])
+        base = np.linspace(0.0, 1.0, s.bone_points)
+        bone_t = np.clip(base + rng.normal(0.0, s.bone_jitter, size=(len(rows), 4, s.bone_points)), 0.0, 1.0)
+        stack = {k: torch.from_numpy(np.stack(v)) for k, v in fields.items()}
+        return Stage1Batch(
+            index=torch.from_numpy(rows),
+            points=stack["points"],
+            labels=stack["labels"],
+            lbs_vertex=stack["vertex"],
+            lbs_mask=stack["mask"],
+            betas=stack["betas"],
+            expression=stack["expression"],
+            pose=stack["pose"],
+            bone_t=torch.from_numpy(bone_t.astype(np.float32)),
+        )
+
+    def stage2_batch(self, step: int, batch_size: int, seed: int) -> Stage2Batch:
+        """The stage-2 batch of ``step`` (deterministic in seed and step)."""
+        rows = self.rows(2, step, batch_size, seed)
+        rng = step_rng(seed, TAG_POINTS, 2, step)
+        fields: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "normals", "colors", *PARAM_KEYS)}
+        for row in rows:
+            scan = self._scan(int(row), 2)
+            pick = rng.integers(0, len(scan["surface_points"]), size=self.sampling.surface)
+            fields["points"].append(scan["surface_points"][pick])
+            fields["normals"].append(scan["surface_normals"][pick])
+            fields["colors"].append(scan["surface_colors"][pick])
+            for k in PARAM_KEYS:
+                fields[k].append(scan[k])
+        stack = {k: torch.from_numpy(np.stack(v)) for k, v in fields.items()}
+        return Stage2Batch(
+            index=torch.from_numpy(rows),
+            points=stack["points"],
+            normals=stack["normals"],
+            colors=stack["colors"],
+            betas=stack["betas"],
+            expression=stack["expression"],
+            pose=stack["pose"],
+        )
+
+
+FIT_KEYS = (
+    "occ_points",
+    "occ_labels",
+    "surface_points",
+    "surface_normals",
+    "surface_colors",
+    "betas",
+    "expression",
+    "pose",
+)
+
+
+def fit_target_from_arrays(arrays: dict[str, np.ndarray], frame: ModelFrame, where: str = "scan") -> FitTarget:
+    """A `pipeline.model.fitting.FitTarget` from one prepared scan's arrays (metres → model frame).
+
+    Args:
+        arrays: the ``<id>.npz`` arrays of `pipeline.data.prepare` (at least `FIT_KEYS`).
+        frame: the model frame of the checkpoint being fitted.
+        where: names the source in errors.
+
+    Raises:
+        UserError: a missing key or a wrong shape.
+    """
+    from pipeline.model.fitting import FitTarget
+
+    missing = [k for k in FIT_KEYS if k not in arrays]
+    if missing:
+        raise UserError(f"{where}: missing prepared key(s) {', '.join(missing)}")
+    occ = np.asarray(arrays["occ_points"], np.float32)
+    surf = np.asarray(arrays["surface_points"], np.float32)
+    if occ.ndim != 2 or occ.shape[1] != 3 or len(occ) % 2 or arrays["occ_labels"].shape != (len(occ),):
+        raise UserError(f"{where}: occ_points / occ_labels: expected (2N, 3) and (2N,), got {occ.shape}")
+    for key in ("surface_normals", "surface_colors"):
+        if arrays[key].shape != surf.shape:
+            raise UserError(f"{where}: {key}: expected shape {surf.shape}, got {arrays[key].shape}")
+    for key, size in (("betas", 100), ("expression", 50), ("pose", 15)):
+        if arrays[key].shape != (size,):
+            raise UserError(f"{where}: {key}: expected shape ({size},), got {arrays[key].shape}")
+
+    def t(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+    return FitTarget(
+        occ_points=t(frame.to_model(occ)),
+        occ_labels=t(arrays["occ_labels"]),
+        surface_points=t(frame.to_model(surf)),
+        surface_normals=t(arrays["surface_normals"]),
+        surface_colors=t(2.0 * np.asarray(arrays["surface_colors"], np.float32) - 1.0),
+        betas=t(arrays["betas"]),
+        expression=t(arrays["expression"]),
+        pose=t(arrays["pose"]),
+    )
