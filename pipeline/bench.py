@@ -21,6 +21,8 @@ BENCHES: dict[str, str] = {
     "flame": "pipeline.bench:bench_flame",
     "render": "pipeline.render.bench:bench_render",
     "model": "pipeline.model.bench_model:bench_model",
+    "synth": "pipeline.data.synth:bench_synth",
+    "fit_flame": "pipeline.data.fit_flame:bench_fit_flame",
     "prepare": "pipeline.data.prepare:bench_prepare",
     "run": "pipeline.runner.bench:bench_run",
     "train": "pipeline.training.trainer:bench_train",

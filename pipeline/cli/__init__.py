@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, config_cmd, head, run, sample, stages, train, validate
+from pipeline.cli import animate, bench, config_cmd, data, head, run, sample, stages, train, validate
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
 
@@ -31,6 +31,7 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show full traceback
 app.add_typer(run.app)
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(head.app, name="head")
+app.add_typer(data.app, name="data")
 app.add_typer(bench.app, name="bench")
 app.add_typer(validate.app)
 app.add_typer(animate.app)
