@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, config_cmd, data, head, run, sample, stages, train, validate
+from pipeline.cli import animate, bench, build, config_cmd, data, head, run, sample, stages, train, validate
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
 
@@ -38,6 +38,7 @@ app.add_typer(animate.app)
 app.add_typer(stages.app, name="stages")
 app.add_typer(train.app)
 app.add_typer(sample.app)
+app.add_typer(build.app)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,324 @@
+"""The fields of one avatar as plain numpy callables: the one place a GANHead meets the geometry.
+
+`pipeline.geometry` takes the model as callables on (N, 3) float32 **model-frame** points in the
+subject's canonical-with-β space (FLAME ×6, `pipeline.model.deformer.ModelFrame`):
+
+- ``occupancy(x) -> (N,)`` logits of G at D(x, β), positive inside;
+- ``color(x) -> (N, 3)`` T at D(x, β) in [0, 1] (T's [−1, 1] output · 0.5 + 0.5, the scans'
+  sRGB-encoded values), conditioned on the canonical pose (jaw 0.2 rad, ψ = 0);
+- ``normal(x) -> (N, 3)`` N's unit detail normals (neutral canonical space);
+- ``bases(x) -> (W (N, 5), E (N, 3, 50), P (N, 36, 3))`` C at D(x, β), model-frame units.
+
+`GanheadFields` builds them from a model, its codes and β; `TemplateFields` builds analytic ones
+from the head model's template (posed to the canonical pose) for benches and checks without a
+trained checkpoint: occupancy = signed distance (sign from the fast winding number), colour and
+normals from the template, bases from FLAME's own skin weights, expression and pose shapes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pipeline.geometry.bake import interpolate, locate, surface_locator
+from pipeline.model.deformer import ModelFrame
+from pipeline.model.flame import FlameLayer, canonical_pose
+from pipeline.model.ganhead import GANHead
+from pipeline.model.head_model import N_IDENTITY_TOTAL, HeadModel
+
+DEFAULT_CHUNK = 65_536
+EYES = ("left_eye", "right_eye")
+LEFT_EYE_JOINT, RIGHT_EYE_JOINT = 3, 4
+
+
+@dataclass
+class AvatarFields:
+    """Everything the geometry needs from the model for one avatar.
+
+    Attributes:
+        occupancy: (N, 3) float32 model-frame points → (N,) logits, positive inside.
+        color: (N, 3) points → (N, 3) float in [0, 1].
+        normal: (N, 3) points → (N, 3) unit detail normals.
+        bases: (N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3), model-frame units.
+        surface: (N, 3) points → ((N, 3) colour, (N, 3) normal) in one pass (what the bake uses;
+            shares G's and N's evaluation between the two).
+        frame: model frame ↔ metres.
+        flame_vertices: (V, 3) float64 the subject's FLAME in the canonical pose, model frame
+            (where the extraction grid is placed).
+        joints: (5, 3) float64 rest joints J(β), metres, asset frame.
+        betas: (100,) float64 identity β.
+        anchors: part name → (3,) model-frame point (the eye joints at the canonical pose).
+    """
+
+    occupancy: Callable[[np.ndarray], np.ndarray]
+    color: Callable[[np.ndarray], np.ndarray]
+    normal: Callable[[np.ndarray], np.ndarray]
+    bases: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+    surface: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    frame: ModelFrame
+    flame_vertices: np.ndarray
+    joints: np.ndarray
+    betas: np.ndarray
+    anchors: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _canonical_flame(layer: FlameLayer, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(V, 3) canonical-pose vertices, (5, 3) rest joints and (5, 3) posed joints, the layer's frame."""
+    with torch.no_grad():
+        beta = torch.as_tensor(betas, dtype=layer.v_template.dtype)[None]
+        out = layer(beta, None, canonical_pose(1, layer.v_template.dtype))
+    return (
+        out.vertices[0].double().numpy(),
+        out.rest_joints[0].double().numpy(),
+        out.joints[0].double().numpy(),
+    )
+
+
+def _as_betas(betas: np.ndarray | None) -> np.ndarray:
+    beta = np.zeros(100) if betas is None else np.asarray(betas, dtype=np.float64).reshape(-1)
+    if beta.shape[0] > 100 or not np.isfinite(beta).all():
+        raise ValueError(f"betas: expected at most 100 finite values, got {beta.shape[0]}")
+    return np.pad(beta, (0, 100 - beta.shape[0]))
+
+
+class GanheadFields:
+    """Callables of one avatar of a `GANHead` (evaluated without autograd, in chunks).
+
+    Args:
+        model: the model (any device; it is put in eval mode).
+        z_shape: (n_s,) shape code.
+        z_detail: (n_d,) detail code.
+        z_color: (n_c,) colour code.
+        betas: (≤100,) identity β (None = 0).
+        chunk: points per network call.
+    """
+
+    def __init__(
+        self,
+        model: GANHead,
+        z_shape: np.ndarray,
+        z_detail: np.ndarray,
+        z_color: np.ndarray,
+        betas: np.ndarray | None = None,
+        chunk: int = DEFAULT_CHUNK,
+    ) -> None:
+        self.model = model.eval()
+        param = next(model.parameters())
+        self.device, self.dtype = param.device, param.dtype
+        self.chunk = int(chunk)
+        self.betas = _as_betas(betas)
+
+        def tensor(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x, dtype=np.float32).reshape(1, -1), dtype=self.dtype, device=self.device)
+
+        self.z_shape, self.z_detail, self.z_color = tensor(z_shape), tensor(z_detail), tensor(z_color)
+        self.beta_t = tensor(self.betas)
+        with torch.no_grad():
+            self.volume = model.feature_volume(self.z_shape)
+            self.thetas = model.subject(self.beta_t).thetas
+        layer = model.deformer.flame
+        vertices, rest_joints, posed_joints = _canonical_flame(layer, self.betas)
+        frame = model.frame
+        self.fields = AvatarFields(
+            occupancy=self.occupancy,
+            color=self.color,
+            normal=self.normal,
+            bases=self.bases,
+            surface=self.surface,
+            frame=frame,
+            flame_vertices=vertices,
+            joints=np.asarray(frame.to_metres(rest_joints), dtype=np.float64),
+            betas=self.betas,
+            anchors={EYES[0]: posed_joints[LEFT_EYE_JOINT], EYES[1]: posed_joints[RIGHT_EYE_JOINT]},
+        )
+
+    def _points(self, points: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device).to(self.dtype)[None]
+
+    def _chunks(self, points: np.ndarray, fn: Callable[[torch.Tensor], list[torch.Tensor]]) -> list[np.ndarray]:
+        parts: list[list[np.ndarray]] = []
+        with torch.inference_mode():
+            for s in range(0, len(points), self.chunk):
+                outs = fn(self._points(points[s : s + self.chunk]))
+                parts.append([o[0].float().cpu().numpy() for o in outs])
+        if not parts:
+            return []
+        return [np.concatenate([p[k] for p in parts]) for k in range(len(parts[0]))]
+
+    def occupancy(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 model-frame points → (N,) float32 logits of G at D(x, β)."""
+        if len(points) == 0:
+            return np.zeros(0, np.float32)
+        return self._chunks(points, lambda x: [self.model.canonical_occupancy(x, self.beta_t, self.volume).logit])[0]
+
+    def surface(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) points → (N, 3) colour in [0, 1] and (N, 3) unit detail normals (one G, N, T pass)."""
+        if len(points) == 0:
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+
+        def run(x: torch.Tensor) -> list[torch.Tensor]:
+            x_n = self.model.neutral(x, self.beta_t)
+            occ = self.model.occupancy(x_n, self.volume)
+            nrm = self.model.normal(x_n, self.z_detail, occ.feature)
+            rgb = self.model.color(x_n, self.z_color, self.thetas, occ.feature, nrm.feature)
+            return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), nrm.normal]
+
+        color, normal = self._chunks(points, run)
+        return color, normal
+
+    def color(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points → (N, 3) float32 albedo in [0, 1] (T at D(x, β), canonical pose)."""
+        return self.surface(points)[0]
+
+    def normal(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points → (N, 3) float32 unit detail normals (N at D(x, β))."""
+        return self.surface(points)[1]
+
+    def bases(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3) float32 of C at D(x, β), model units."""
+        if len(points) == 0:
+            return np.zeros((0, 5), np.float32), np.zeros((0, 3, 50), np.float32), np.zeros((0, 36, 3), np.float32)
+
+        def run(x: torch.Tensor) -> list[torch.Tensor]:
+            b = self.model.bases(x, self.beta_t)
+            return [b.weights, b.expr_dirs, b.pose_dirs]
+
+        w, e, p = self._chunks(points, run)
+        return w, e, p
+
+
+def ganhead_fields(
+    model: GANHead,
+    z_shape: np.ndarray,
+    z_detail: np.ndarray,
+    z_color: np.ndarray,
+    betas: np.ndarray | None = None,
+    chunk: int = DEFAULT_CHUNK,
+) -> AvatarFields:
+    """`AvatarFields` of one avatar of ``model`` (see `GanheadFields`)."""
+    return GanheadFields(model, z_shape, z_detail, z_color, betas, chunk).fields
+
+
+# ----------------------------------------------------------------------------------- analytic
+
+
+def template_fields(
+    head_model: HeadModel,
+    frame: ModelFrame | None = None,
+    betas: np.ndarray | None = None,
+    *,
+    samples: int = 400_000,
+    slope: float = 50.0,
+    cap: float = 0.05,
+    lattice: int | None = None,
+    seed: int = 0,
+) -> AvatarFields:
+    """Analytic fields of the head model's template in GANHead's canonical pose.
+
+    Occupancy logit = ``slope`` × signed distance clamped to ±``cap`` (model units; distance to
+    dense surface samples by kd-tree, sign from libigl's fast winding number, so the open neck
+    closes where the winding number crosses 1/2), optionally sampled once on a ``lattice``³ grid
+    and interpolated trilinearly (a smoother, much cheaper field for benches); colour =
+    `pipeline.head_asset.albedo_vertex_colors` (skin, lips, eyes) and normals = the template's
+    vertex normals, both interpolated at the nearest template point; bases = FLAME's own W,
+    expression shapes (columns 300..349) and pose correctives of the nearest template vertex, in
+    model units. A stand-in for a trained GANHead, with the same frames and units.
+
+    Args:
+        head_model: the FLAME-layout head model (metres).
+        frame: model frame; None = `ModelFrame.for_head_model`.
+        betas: (≤100,) identity β (None = 0).
+        samples: surface samples for the distance.
+        slope: logit per model unit of signed distance.
+        cap: distances are clamped to this (model units); far from the surface only the sign matters.
+        lattice: sample the signed distance on this many points per axis (over 1.5× the template's
+            largest extent) and interpolate; None = evaluate exactly at every query.
+        seed: sampling seed.
+
+    Returns:
+        `AvatarFields`.
+    """
+    import igl
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from pipeline.head_asset import albedo_vertex_colors, vertex_normals
+
+    frame = frame or ModelFrame.for_head_model(head_model)
+    beta = _as_betas(betas)
+    layer = FlameLayer(head_model)
+    verts_m, rest_joints_m, posed_joints_m = _canonical_flame(layer, beta)
+    verts = np.asarray(frame.to_model(verts_m), dtype=np.float64)
+    faces = np.asarray(head_model.faces, dtype=np.int64)
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=seed)
+    tree = cKDTree(np.vstack([pts, verts]))
+    locator = surface_locator(verts, faces)
+    colors = albedo_vertex_colors(verts_m, head_model).astype(np.float64)
+    normals = vertex_normals(verts, faces).astype(np.float64)
+    weights = np.asarray(head_model.weights, dtype=np.float64)
+    expr = np.asarray(head_model.shapedirs[:, :, N_IDENTITY_TOTAL : N_IDENTITY_TOTAL + 50], np.float64) * frame.scale
+    pose = np.transpose(np.asarray(head_model.posedirs, dtype=np.float64), (0, 2, 1)) * frame.scale
+
+    def signed_distance(points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64)
+        dist, _ = tree.query(p, distance_upper_bound=cap, workers=-1)  # far queries are slow; clamp
+        dist = np.minimum(dist, cap)
+        inside = igl.fast_winding_number(verts, faces, p) > 0.5
+        return np.where(inside, dist, -dist)
+
+    if lattice is None:
+
+        def occupancy(points: np.ndarray) -> np.ndarray:
+            return (signed_distance(points) * slope).astype(np.float32)
+
+    else:
+        from scipy import ndimage
+
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        side = float(np.max(hi - lo)) * 1.5
+        origin = 0.5 * (lo + hi) - 0.5 * side
+        step = side / (lattice - 1)
+        axis = np.arange(lattice) * step
+        nodes = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3) + origin
+        sdf = np.concatenate([signed_distance(c) for c in np.array_split(nodes, max(1, len(nodes) // 131_072))])
+        sdf = sdf.reshape((lattice,) * 3)
+
+        def occupancy(points: np.ndarray) -> np.ndarray:
+            coords = ((np.asarray(points, dtype=np.float64) - origin) / step).T
+            return (ndimage.map_coordinates(sdf, coords, order=1, mode="nearest") * slope).astype(np.float32)
+
+    def at(points: np.ndarray, values: np.ndarray) -> np.ndarray:
+        hits = locate(locator, np.asarray(points, dtype=np.float64))
+        return interpolate(values.reshape(values.shape[0], -1), faces, hits.face, hits.bary)
+
+    def surface(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        both = at(points, np.concatenate([colors, normals], axis=1))
+        n = both[:, 3:]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        return np.clip(both[:, :3], 0.0, 1.0).astype(np.float32), n.astype(np.float32)
+
+    vertex_tree = cKDTree(verts)
+
+    def bases(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        _, vid = vertex_tree.query(np.asarray(points, dtype=np.float64), workers=-1)
+        return weights[vid].astype(np.float32), expr[vid].astype(np.float32), pose[vid].astype(np.float32)
+
+    return AvatarFields(
+        occupancy=occupancy,
+        color=lambda p: surface(p)[0],
+        normal=lambda p: surface(p)[1],
+        bases=bases,
+        surface=surface,
+        frame=frame,
+        flame_vertices=verts,
+        joints=np.asarray(rest_joints_m, dtype=np.float64),
+        betas=beta,
+        anchors={
+            EYES[0]: np.asarray(frame.to_model(posed_joints_m[LEFT_EYE_JOINT]), np.float64),
+            EYES[1]: np.asarray(frame.to_model(posed_joints_m[RIGHT_EYE_JOINT]), np.float64),
+        },
+    )
