@@ -12,6 +12,17 @@ from pipeline.cli._common import console
 app = typer.Typer(help="Measure speed and memory on this machine.", invoke_without_command=True)
 
 
+def _flatten(metrics: dict, prefix: str = "") -> list[tuple[str, object]]:
+    """Nested bench results as ``("a.b.c", value)`` rows."""
+    rows: list[tuple[str, object]] = []
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            rows.extend(_flatten(value, f"{prefix}{key}."))
+        else:
+            rows.append((f"{prefix}{key}", value))
+    return rows
+
+
 @app.callback()
 def bench(
     out: Path = typer.Option(Path("bench.json"), "--out", help="Where to write the JSON report."),
@@ -27,7 +38,7 @@ def bench(
     table.add_column("metric")
     table.add_column("value", justify="right")
     for name, metrics in report["results"].items():
-        for key, value in metrics.items():
+        for key, value in _flatten(metrics):
             table.add_row(name, key, str(value))
             name = ""
     console.print(table)
