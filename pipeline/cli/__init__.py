@@ -11,6 +11,7 @@ import sys
 import typer
 
 from pipeline.cli import animate, bench, build, config_cmd, data, head, run, sample, stages, train, validate
+from pipeline.cli import eval as eval_cli
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
 
@@ -39,6 +40,7 @@ app.add_typer(stages.app, name="stages")
 app.add_typer(train.app)
 app.add_typer(sample.app)
 app.add_typer(build.app)
+app.add_typer(eval_cli.app, name="eval")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from pipeline.fileperm import make_shareable
+
 #: Sheet background and text colours, sRGB uint8.
 SHEET_BACKGROUND = (32, 33, 36)
 LABEL_COLOR = (225, 226, 228)
@@ -198,6 +200,7 @@ def save_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
         raise ValueError(f"save_png: expected shape (H, W), (H, W, 3) or (H, W, 4), got {arr.shape}")
     dest = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    make_shareable(fd)
     try:
         with os.fdopen(fd, "wb") as fh:
             Image.fromarray(np.ascontiguousarray(arr)).save(fh, format="PNG")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import __version__
+from pipeline.fileperm import make_shareable
 
 MANIFEST_NAME = "manifest.json"
 FORMAT = 1
@@ -113,6 +114,7 @@ def write_manifest(out: Path, manifest: Mapping[str, Any]) -> Path:
     path = Path(out) / MANIFEST_NAME
     text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{MANIFEST_NAME}.", suffix=".tmp", dir=path.parent)
+    make_shareable(fd)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)

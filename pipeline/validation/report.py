@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import UserError
+from pipeline.fileperm import make_shareable
 from pipeline.validation.issue import Severity
 from pipeline.validation.runner import AssetReport, Report, RuleResult
 
@@ -30,6 +31,7 @@ def _write_atomic(path: Path, text: str, what: str) -> Path:
     if not folder.is_dir():
         raise UserError(f"{what} {path}: folder {folder} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    make_shareable(fd)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
