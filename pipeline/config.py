@@ -101,6 +101,25 @@ class SourceSettings(_Section):
         return self
 
 
+class FitSettings(_Section):
+    """Fitting GANHead to scans (source.mode fit, paper eq. 16)."""
+
+    steps: int = Field(150, ge=0, le=100_000, description="Adam steps of the geometry phase (z_shape, β, θ, ψ).")
+    appearance_steps: int = Field(
+        150, ge=0, le=100_000, description="Adam steps of the appearance phase (z_detail, z_color)."
+    )
+    refine_flame: bool = Field(True, description="Also optimise the FLAME-layout β, θ, ψ (else keep the scan's fit).")
+    points: int = Field(
+        20_000, ge=100, le=2_000_000, description="Samples per set prepared from each scan (occupancy, surface)."
+    )
+    batch: int = Field(
+        2000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
+    )
+    flame_iterations: int = Field(
+        400, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
+    )
+
+
 class ExtractSettings(_Section):
     """Canonical mesh extraction (MISE + marching cubes)."""
 
@@ -243,6 +262,7 @@ class Config(_Section):
     batch: BatchSettings = Field(default_factory=BatchSettings, description="Avatars to make.")
     model: ModelSettings = Field(default_factory=ModelSettings, description="Head model and checkpoint.")
     source: SourceSettings = Field(default_factory=SourceSettings, description="Sample or fit.")
+    fit: FitSettings = Field(default_factory=FitSettings, description="Scan fitting (source.mode fit).")
     extract: ExtractSettings = Field(default_factory=ExtractSettings, description="Mesh extraction.")
     lod: LodSettings = Field(default_factory=LodSettings, description="Levels of detail.")
     bake: BakeSettings = Field(default_factory=BakeSettings, description="Texture baking.")

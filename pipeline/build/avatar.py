@@ -17,6 +17,11 @@ Composes `pipeline.geometry` (extract, lod, rig, uv, bake) over the callables of
 The rig runs before the textures because the normal map is relative to the asset's own bind points
 and normals (what the exporters' tangents are computed from). Frames: fields and geometry in the
 model frame; the asset in metres, Y up, face +Z (`pipeline.asset`).
+
+Each step is a function (`extract_canonical`, `rig_lods` / `lod_bind_points`, `unwrap_lod`,
+`bake_lod`, `lod_mesh`) that `build_from_fields` composes here and the ``ganhead run`` stages
+(`pipeline.stages.extract` … `pipeline.stages.rig`) call one per stage, with their results cached
+in between, so both build the same avatar.
 """
 
 from __future__ import annotations
@@ -31,17 +36,17 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline.asset import AvatarAsset, LodMesh, RigMaps
+from pipeline.asset import AvatarAsset, LodMesh, RigMaps, Skeleton
 from pipeline.build.codes import AvatarCodes
 from pipeline.build.fields import AvatarFields, ganhead_fields
 from pipeline.build.textures import write_maps
 from pipeline.config import BakeSettings, ExtractSettings, LodSettings
 from pipeline.errors import UserError, WorkFailed
-from pipeline.geometry.bake import bake_maps, surface_locator
-from pipeline.geometry.extract import DEFAULT_NEAR, extract_surface, grid_around, refinement_levels
+from pipeline.geometry.bake import BakedMaps, SurfaceLocator, bake_maps, surface_locator
+from pipeline.geometry.extract import DEFAULT_NEAR, Surface, extract_surface, grid_around, refinement_levels
 from pipeline.geometry.lod import LodLevel, build_lods
-from pipeline.geometry.rig import LodRig, evaluate_bases, rig_lod, skeleton_from_joints
-from pipeline.geometry.uv import DEFAULT_MAX_CHART_FRACTION, unwrap
+from pipeline.geometry.rig import LearnedBases, LodRig, bind_points, evaluate_bases, rig_lod, skeleton_from_joints
+from pipeline.geometry.uv import DEFAULT_MAX_CHART_FRACTION, UvLayout, unwrap
 from pipeline.head_asset import vertex_normals
 
 Progress = Callable[[str, float], None]
@@ -160,6 +165,200 @@ class _Clock:
             self.progress(stage, self.times[stage])
 
 
+# ------------------------------------------------------------------------------------ the steps
+# Each step is a function the batch runner's stages (`pipeline.stages.extract` … `rig`) call too,
+# so `build_from_fields` and ``ganhead run`` build the same avatar from the same fields.
+
+
+def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
+    """Step 1: MISE + marching cubes of G in the cube around the subject's canonical FLAME.
+
+    Args:
+        fields: the avatar's fields (occupancy, FLAME vertices and eye anchors, model frame).
+        settings: ``extract`` (resolution, MISE start), ``margin``, ``near``, ``dilation``,
+            ``min_part_fraction``, ``chunk``.
+
+    Returns:
+        The `Surface` (model frame); empty arrays when the occupancy has no surface in the grid.
+    """
+    ext = settings.extract
+    grid = grid_around(fields.flame_vertices, ext.resolution, settings.margin)
+    return extract_surface(
+        fields.occupancy,
+        grid,
+        start=ext.mise_start,
+        near=settings.near,
+        dilation=settings.dilation,
+        min_part_fraction=settings.min_part_fraction,
+        anchors=fields.anchors,
+        chunk=settings.chunk,
+    )
+
+
+def lod_bases(fields: AvatarFields, points: np.ndarray, chunk: int) -> tuple[np.ndarray, LearnedBases]:
+    """C(D(x, β)) at a LOD's vertices.
+
+    Args:
+        fields: the avatar's fields.
+        points: (V, 3) float LOD vertices, model frame.
+        chunk: points per network call.
+
+    Returns:
+        (V, 3) float64 the vertices in metres (asset frame) and the bases there (metres).
+    """
+    frame = fields.frame
+    bases = evaluate_bases(fields.bases, points, frame.scale, chunk)
+    return np.asarray(frame.to_metres(np.asarray(points, dtype=np.float64)), dtype=np.float64), bases
+
+
+def lod_bind_points(fields: AvatarFields, points: np.ndarray, chunk: int) -> np.ndarray:
+    """(V, 3) float32 a LOD's bind points in metres: exactly `LodRig.points` of `rig_lods`."""
+    canonical_m, bases = lod_bases(fields, points, chunk)
+    return bind_points(canonical_m, bases).astype(np.float32)
+
+
+def rig_lods(
+    fields: AvatarFields, lod_points: list[np.ndarray], chunk: int, rig_maps: RigMaps | None
+) -> tuple[Skeleton, list[LodRig]]:
+    """Step 4: the skeleton at J(β) and, per LOD, skin weights, bind points and blendshapes.
+
+    Args:
+        fields: the avatar's fields (bases, rest joints).
+        lod_points: (V_k, 3) float vertices of each LOD, model frame.
+        chunk: points per network call.
+        rig_maps: ARKit maps (None: no ARKit shapes).
+
+    Returns:
+        The `Skeleton` and one `LodRig` per LOD (asset frame, metres).
+    """
+    skeleton = skeleton_from_joints(fields.joints)
+    rigs = []
+    for points in lod_points:
+        canonical_m, bases = lod_bases(fields, points, chunk)
+        rigs.append(rig_lod(canonical_m, bases, skeleton, rig_maps))
+    return skeleton, rigs
+
+
+def unwrap_lod(
+    points: np.ndarray, faces: np.ndarray, size: int, padding: int, max_chart_fraction: float | None
+) -> UvLayout:
+    """Step 5a: the xatlas atlas of one LOD, packed for its texture ``size`` with ``padding`` texels."""
+    return unwrap(points, faces, size, padding, max_chart_fraction=max_chart_fraction)
+
+
+def bake_lod(
+    points: np.ndarray,
+    faces: np.ndarray,
+    bind: np.ndarray,
+    layout: UvLayout,
+    locator: SurfaceLocator,
+    src_color: np.ndarray,
+    src_normal: np.ndarray,
+    padding: int,
+    spacing: float | None,
+) -> tuple[np.ndarray, BakedMaps]:
+    """Step 5b: albedo and tangent-space normal maps of one LOD, relative to its bind points' normals.
+
+    Args:
+        points: (V, 3) float LOD vertices, model frame (what texels project from).
+        faces: (F, 3) int LOD triangles.
+        bind: (V, 3) float32 the LOD's bind points in metres (`lod_bind_points`, the asset's points).
+        layout: its atlas (`unwrap_lod`).
+        locator: the full-resolution surface (`surface_locator`, model frame).
+        src_color: (V_src, 3) colour at the surface's vertices.
+        src_normal: (V_src, 3) detail normals there.
+        padding: chart dilation, texels (``bake.padding``).
+        spacing: bake lattice spacing (model units; the extraction grid's), or None for every texel.
+
+    Returns:
+        (V, 3) float32 the asset's vertex normals (of ``bind``) and the `BakedMaps`.
+    """
+    normals = vertex_normals(bind, faces)
+    maps = bake_maps(
+        points,
+        faces,
+        normals,
+        layout.uvs,
+        layout.uv_faces,
+        layout.size,
+        locator,
+        src_color,
+        src_normal,
+        padding=padding,
+        tangent_points=bind,
+        sample_spacing=spacing,
+    )
+    return normals, maps
+
+
+def lod_mesh(
+    name: str,
+    faces: np.ndarray,
+    face_parts: dict[str, np.ndarray],
+    rig: LodRig,
+    layout: UvLayout,
+    normals: np.ndarray,
+    textures: dict[str, Path],
+) -> LodMesh:
+    """One LOD of the asset from its rig, atlas, normals and texture files (asset frame)."""
+    return LodMesh(
+        name=name,
+        points=rig.points,
+        faces=np.asarray(faces).astype(np.int32),
+        uvs=layout.uvs,
+        uv_faces=layout.uv_faces,
+        joint_indices=rig.joint_indices,
+        joint_weights=rig.joint_weights,
+        normals=normals,
+        blendshapes=rig.blendshapes,
+        textures=textures,
+        face_parts=face_parts,
+    )
+
+
+def lod_facts(level: LodLevel, layout: UvLayout, maps: BakedMaps) -> dict[str, Any]:
+    """What ``metadata["build"]["lods"]`` records of one LOD (no timings)."""
+    return {
+        "name": level.name,
+        "budget": level.budget,
+        "faces": level.n_faces,
+        "points": level.n_points,
+        "watertight": level.watertight,
+        "charts": layout.n_charts,
+        "texture_size": layout.size,
+        "texel_coverage": round(float(maps.covered.mean()), 4),
+        "bake_samples": maps.n_samples,
+    }
+
+
+def surface_facts(surface: Surface, settings: BuildSettings) -> dict[str, Any]:
+    """What ``metadata["build"]`` records of the extraction (no timings)."""
+    ext = settings.extract
+    return {
+        "resolution": ext.resolution,
+        "mise_start": ext.resolution // 2 ** refinement_levels(ext.resolution, ext.mise_start),
+        "evaluations": surface.n_evaluations,
+        "dense_evaluations": surface.n_dense,
+        "evaluation_ratio": round(surface.evaluation_ratio, 5),
+        "surface_faces": int(surface.faces.shape[0]),
+        "surface_points": int(surface.points.shape[0]),
+        "watertight": surface.watertight,
+        "parts": list(surface.part_names),
+    }
+
+
+def asset_metadata(
+    betas: np.ndarray, budgets: list[int], meshes: list[LodMesh], metadata: dict[str, Any] | None
+) -> dict[str, Any]:
+    """``AvatarAsset.metadata`` before ``build``: β, the LOD budgets and reached counts, then ``metadata``."""
+    return {
+        "betas": [float(b) for b in np.asarray(betas, dtype=np.float32)],
+        "lod_face_budgets": [int(b) for b in budgets],
+        "lod_faces": [m.n_faces for m in meshes],
+        **(metadata or {}),
+    }
+
+
 def build_from_fields(
     fields: AvatarFields,
     settings: BuildSettings,
@@ -188,19 +387,7 @@ def build_from_fields(
         WorkFailed: the occupancy has no surface inside the extraction grid.
     """
     clock = _Clock(progress)
-    frame = fields.frame
-    ext = settings.extract
-    grid = grid_around(fields.flame_vertices, ext.resolution, settings.margin)
-    surface = extract_surface(
-        fields.occupancy,
-        grid,
-        start=ext.mise_start,
-        near=settings.near,
-        dilation=settings.dilation,
-        min_part_fraction=settings.min_part_fraction,
-        anchors=fields.anchors,
-        chunk=settings.chunk,
-    )
+    surface = extract_canonical(fields, settings)
     if surface.faces.shape[0] == 0:
         raise WorkFailed(f"asset {asset_id}: the occupancy has no surface inside the extraction grid")
     clock.lap("extract")
@@ -212,63 +399,25 @@ def build_from_fields(
     locator = surface_locator(surface.points, surface.faces)
     clock.lap("fields")
 
-    skeleton = skeleton_from_joints(fields.joints)
-    rigs = []
-    for level in lods:
-        bases = evaluate_bases(fields.bases, level.points, frame.scale, settings.chunk)
-        canonical_m = np.asarray(frame.to_metres(level.points.astype(np.float64)), dtype=np.float64)
-        rigs.append(rig_lod(canonical_m, bases, skeleton, rig_maps))
+    skeleton, rigs = rig_lods(fields, [level.points for level in lods], settings.chunk, rig_maps)
     clock.lap("rig")
 
     maps_dir = Path(out_dir) / "maps"
-    spacing = grid.spacing if settings.sample_at == "grid" else None
+    spacing = surface.grid.spacing if settings.sample_at == "grid" else None
 
     def texture(job: tuple[LodLevel, LodRig, int]) -> tuple[LodMesh, dict[str, Any]]:
         level, rig, size = job
         t0 = time.perf_counter()
-        layout = unwrap(
-            level.points, level.faces, size, settings.bake.padding, max_chart_fraction=settings.max_chart_fraction
-        )
+        padding = settings.bake.padding
+        layout = unwrap_lod(level.points, level.faces, size, padding, settings.max_chart_fraction)
         t1 = time.perf_counter()
-        normals = vertex_normals(rig.points, level.faces)
-        maps = bake_maps(
-            level.points,
-            level.faces,
-            normals,
-            layout.uvs,
-            layout.uv_faces,
-            layout.size,
-            locator,
-            src_color,
-            src_normal,
-            padding=settings.bake.padding,
-            tangent_points=rig.points,
-            sample_spacing=spacing,
+        normals, maps = bake_lod(
+            level.points, level.faces, rig.points, layout, locator, src_color, src_normal, padding, spacing
         )
         textures = write_maps(maps, maps_dir, level.name, settings.bake.format)
-        mesh = LodMesh(
-            name=level.name,
-            points=rig.points,
-            faces=level.faces.astype(np.int32),
-            uvs=layout.uvs,
-            uv_faces=layout.uv_faces,
-            joint_indices=rig.joint_indices,
-            joint_weights=rig.joint_weights,
-            normals=normals,
-            blendshapes=rig.blendshapes,
-            textures=textures,
-            face_parts=level.part_faces(),
-        )
+        mesh = lod_mesh(level.name, level.faces, level.part_faces(), rig, layout, normals, textures)
         facts = {
-            "name": level.name,
-            "budget": level.budget,
-            "faces": level.n_faces,
-            "points": level.n_points,
-            "watertight": level.watertight,
-            "charts": layout.n_charts,
-            "texture_size": layout.size,
-            "texel_coverage": round(float(maps.covered.mean()), 4),
-            "bake_samples": maps.n_samples,
+            **lod_facts(level, layout, maps),
             "unwrap_seconds": round(t1 - t0, 3),
             "bake_seconds": round(time.perf_counter() - t1, 3),
         }
@@ -281,30 +430,16 @@ def build_from_fields(
     else:
         results = [texture(job) for job in jobs]
     meshes = [mesh for mesh, _ in results]
-    lod_facts = [facts for _, facts in results]
+    lod_info = [facts for _, facts in results]
     clock.lap("texture")
 
     build_info = {
         "seconds": {k: round(v, 3) for k, v in clock.times.items()},
         "total_seconds": round(sum(clock.times.values()), 3),
-        "resolution": ext.resolution,
-        "mise_start": ext.resolution // 2 ** refinement_levels(ext.resolution, ext.mise_start),
-        "evaluations": surface.n_evaluations,
-        "dense_evaluations": surface.n_dense,
-        "evaluation_ratio": round(surface.evaluation_ratio, 5),
-        "surface_faces": int(surface.faces.shape[0]),
-        "surface_points": int(surface.points.shape[0]),
-        "watertight": surface.watertight,
-        "parts": list(surface.part_names),
-        "lods": lod_facts,
+        **surface_facts(surface, settings),
+        "lods": lod_info,
     }
-    meta: dict[str, Any] = {
-        "betas": [float(b) for b in np.asarray(fields.betas, dtype=np.float32)],
-        "lod_face_budgets": [int(b) for b in settings.lod.faces],
-        "lod_faces": [m.n_faces for m in meshes],
-        **(metadata or {}),
-        "build": build_info,
-    }
+    meta = {**asset_metadata(fields.betas, settings.lod.faces, meshes, metadata), "build": build_info}
     return AvatarAsset(asset_id=asset_id, lods=meshes, skeleton=skeleton, rig_maps=rig_maps, metadata=meta)
 
 

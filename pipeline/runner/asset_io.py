@@ -4,6 +4,10 @@ How the ``asset`` artifact travels between stages and processes. No pickle: the 
 array's dtype (from a fixed list), shape and byte range in the little-endian blob, so a stored
 asset can only ever be read back as numbers. The bytes depend only on the asset (no timestamps,
 no zip), so equal assets give equal files and equal artifact hashes.
+
+The same format stores the model-side artifacts between stages (codes, surface, LODs, UVs):
+`save_arrays` / `load_arrays` write named arrays and JSON facts as ``<name>.json`` +
+``<name>.bin``.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +57,78 @@ def _write(path: Path, data: bytes) -> None:
     with open(tmp, "wb") as fh:
         fh.write(data)
     os.replace(tmp, path)
+
+
+def _read_array(data: bytes, ref: dict[str, Any], where: Path, blob_name: str) -> np.ndarray:
+    """The array ``ref`` (dtype, shape, offset) describes inside ``data``, copied to native byte order.
+
+    Raises:
+        ValueError: a dtype outside the fixed list, or a byte range outside the blob.
+    """
+    if not isinstance(ref, dict) or ref.get("dtype") not in _DTYPES:
+        raise ValueError(f"{where}: dtype {ref.get('dtype') if isinstance(ref, dict) else ref!r} is not allowed")
+    dtype = np.dtype(ref["dtype"])
+    shape = [int(n) for n in ref["shape"]]
+    if any(n < 0 for n in shape):
+        raise ValueError(f"{where}: negative array shape {shape}")
+    count = int(np.prod(shape, dtype=np.int64))
+    offset = int(ref["offset"])
+    end = offset + count * dtype.itemsize
+    if offset < 0 or end > len(data):
+        raise ValueError(f"{where}: an array lies outside {blob_name}")
+    out = np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
+    return out.astype(dtype.newbyteorder("="), copy=True)
+
+
+def save_arrays(
+    folder: Path, arrays: Mapping[str, np.ndarray], facts: Mapping[str, Any] | None = None, name: str = "data"
+) -> Path:
+    """Write named arrays and JSON facts as ``<folder>/<name>.json`` + ``<folder>/<name>.bin``.
+
+    Args:
+        folder: the target folder (created), typically a stage's output folder.
+        arrays: name → array (any shape; dtypes from the fixed list: float32/64, int8/32/64,
+            uint8/32, bool). Names are stored sorted, so the bytes do not depend on insertion order.
+        facts: JSON-ready facts stored beside them (no NaN).
+        name: file stem.
+
+    Returns:
+        the ``.json`` path.
+
+    Raises:
+        TypeError: an array of a dtype that is not stored.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    blob = _Blob()
+    refs = {key: blob.add(np.asarray(arrays[key])) for key in sorted(arrays)}
+    doc = {"format": FORMAT, "arrays": refs, "facts": dict(facts or {}), "blob_bytes": blob.size}
+    _write(folder / f"{name}.bin", b"".join(blob.parts))
+    text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
+    _write(folder / f"{name}.json", text.encode())
+    return folder / f"{name}.json"
+
+
+def load_arrays(folder: Path, name: str = "data") -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read what `save_arrays` wrote.
+
+    Returns:
+        (name → array in native byte order, the facts).
+
+    Raises:
+        ValueError: the files are not stored arrays (wrong format, dtype or byte range).
+        FileNotFoundError: a file is missing.
+    """
+    folder = Path(folder)
+    where = folder / f"{name}.json"
+    doc = json.loads(where.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("arrays"), dict):
+        raise ValueError(f"{where}: not stored arrays of format {FORMAT}")
+    data = (folder / f"{name}.bin").read_bytes()
+    if len(data) != doc.get("blob_bytes"):
+        raise ValueError(f"{folder / f'{name}.bin'}: expected {doc.get('blob_bytes')} bytes, found {len(data)}")
+    arrays = {key: _read_array(data, ref, where, f"{name}.bin") for key, ref in doc["arrays"].items()}
+    return arrays, dict(doc.get("facts") or {})
 
 
 def save_asset(asset: AvatarAsset, folder: Path) -> Path:
@@ -144,15 +221,7 @@ def load_asset(folder: Path) -> AvatarAsset:
         raise ValueError(f"{folder / BLOB_NAME}: expected {doc['blob_bytes']} bytes, found {len(data)}")
 
     def arr(ref: dict[str, Any]) -> np.ndarray:
-        if ref["dtype"] not in _DTYPES:
-            raise ValueError(f"{folder / JSON_NAME}: dtype {ref['dtype']!r} is not allowed")
-        dtype = np.dtype(ref["dtype"])
-        count = int(np.prod(ref["shape"], dtype=np.int64))
-        end = ref["offset"] + count * dtype.itemsize
-        if ref["offset"] < 0 or end > len(data):
-            raise ValueError(f"{folder / JSON_NAME}: an array lies outside {BLOB_NAME}")
-        out = np.frombuffer(data, dtype=dtype, count=count, offset=ref["offset"]).reshape(ref["shape"])
-        return out.astype(dtype.newbyteorder("="), copy=True)
+        return _read_array(data, ref, folder / JSON_NAME, BLOB_NAME)
 
     lods = [
         LodMesh(

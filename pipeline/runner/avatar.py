@@ -27,24 +27,41 @@ class ModelFiles:
 
     Attributes:
         head_model: the FLAME-layout head model file, or None for ``$FLAME_MODEL_PATH``/embedded.
-        hash: sha256 over the used files' digests.
+        hash: sha256 over the used files' digests (`model_hash`).
+        checkpoint: the GANHead checkpoint file (``source.mode`` sample or fit), else None.
+        checkpoint_sha256: that file's sha256, else None.
     """
 
     head_model: Path | None
     hash: str
+    checkpoint: Path | None = None
+    checkpoint_sha256: str | None = None
 
     def resources(self) -> dict[str, Any]:
-        """Loaders of the shared objects stages may ask for (`StageContext.resource`)."""
-        return {"head_model": functools.partial(_head_model, self.head_model, self.hash)}
+        """Loaders of the shared objects stages may ask for (`StageContext.resource`).
+
+        ``head_model`` always; ``ganhead`` (a `TrainedModel`) when the graph uses a checkpoint.
+        """
+        out: dict[str, Any] = {
+            "head_model": functools.partial(_head_model, self.head_model, self.hash, self.checkpoint_sha256)
+        }
+        if self.checkpoint is not None and self.checkpoint_sha256 is not None:
+            out["ganhead"] = functools.partial(
+                _ganhead, self.checkpoint, self.checkpoint_sha256, self.head_model, self.hash
+            )
+        return out
 
 
-def model_hash(head_model_sha256: str) -> str:
-    """The model hash of a graph that uses the head model file with this sha256."""
-    return sha256_hex(canonical_json({"head_model": head_model_sha256}))
+def model_hash(head_model_sha256: str, checkpoint_sha256: str | None = None) -> str:
+    """The model hash of a graph that uses these files (the checkpoint only in sample and fit modes)."""
+    facts = {"head_model": head_model_sha256}
+    if checkpoint_sha256 is not None:
+        facts["checkpoint"] = checkpoint_sha256
+    return sha256_hex(canonical_json(facts))
 
 
 @functools.lru_cache(maxsize=2)
-def _head_model(path: Path | None, expected: str) -> Any:
+def _head_model(path: Path | None, expected: str, checkpoint_sha256: str | None = None) -> Any:
     """The head model, loaded once per process; it must be the file the run's cache keys name.
 
     Raises:
@@ -53,9 +70,44 @@ def _head_model(path: Path | None, expected: str) -> Any:
     from pipeline.model.head_model import load_head_model
 
     model = load_head_model(path)
-    if model_hash(model.sha256) != expected:
+    if model_hash(model.sha256, checkpoint_sha256) != expected:
         raise RuntimeError(f"head model {model.source}: differs from the file this run started with")
     return model
+
+
+@dataclass(frozen=True)
+class TrainedModel:
+    """The ``ganhead`` resource: a checkpoint's model and the facts sampling and fitting need.
+
+    Attributes:
+        model: the `pipeline.model.ganhead.GANHead` (CPU, eval mode).
+        code_stats: per-dimension statistics of its trained codes (`pipeline.model.sampling`).
+        path: the checkpoint file.
+        sha256: its sha256.
+    """
+
+    model: Any
+    code_stats: Any
+    path: Path
+    sha256: str
+
+
+@functools.lru_cache(maxsize=1)
+def _ganhead(path: Path, sha256: str, head_model: Path | None, expected: str) -> TrainedModel:
+    """The checkpoint's model, loaded once per process; it must be the file the run hashed.
+
+    Raises:
+        RuntimeError: the checkpoint file changed since the run started.
+        UserError: it cannot be read or does not fit the head model.
+    """
+    from pipeline.runner.cache import file_sha256
+    from pipeline.training.checkpoint import load_checkpoint, model_from_checkpoint
+
+    if file_sha256(path) != sha256:
+        raise RuntimeError(f"checkpoint {path}: differs from the file this run started with")
+    ckpt = load_checkpoint(path)
+    model = model_from_checkpoint(ckpt, _head_model(head_model, expected, sha256))
+    return TrainedModel(model, ckpt.code_stats, path, sha256)
 
 
 @dataclass(frozen=True)

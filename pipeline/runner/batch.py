@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from pipeline.config import Config
+from pipeline.config import ID_DIGITS, Config
 from pipeline.errors import UserError
 from pipeline.runner.avatar import CACHE_DIR, AvatarJob, ModelFiles, model_hash, run_avatar
 from pipeline.runner.cache import ArtifactCache, canonical_json, file_sha256, sha256_hex
@@ -84,26 +84,70 @@ def avatar_seed(batch_seed: int, index: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
-def avatar_specs(config: Config) -> list[AvatarSpec]:
-    """Every avatar of the batch."""
+def avatar_specs(config: Config, source: str = "config") -> list[AvatarSpec]:
+    """Every avatar of the batch: ``batch.count`` of them, or one per scan in mode ``fit``.
+
+    Raises:
+        UserError: mode ``fit`` and a ``source.scans`` entry that does not exist or holds no scan.
+    """
     batch = config.batch
+    if config.source.mode == "fit":
+        from pipeline.stages.fit import find_scans
+
+        refs = find_scans(config.source.scans, source)
+        return [
+            AvatarSpec(f"{batch.id_prefix}_{i:0{ID_DIGITS}d}", i, avatar_seed(batch.seed, i), "fit", ref.mesh, ref)
+            for i, ref in enumerate(refs)
+        ]
     return [
         AvatarSpec(batch.avatar_id(i), i, avatar_seed(batch.seed, i), config.source.mode) for i in range(batch.count)
     ]
 
 
 def model_files(config: Config, source: str = "config") -> ModelFiles:
-    """The model files the graph uses, hashed.
+    """The model files the graph uses, hashed (the GANHead checkpoint in modes ``sample`` and ``fit``).
 
     Raises:
-        UserError: the head model file does not exist.
+        UserError: the head model file does not exist; or mode ``sample``/``fit`` and the checkpoint
+            is missing (one line naming its path and how to make one) or unreadable.
     """
     from pipeline.model.head_model import resolve_model_path
 
     path, _ = resolve_model_path(config.model.head_model)
     if not path.is_file():
         raise UserError(f"{source}: model.head_model: {path}: file not found")
-    return ModelFiles(config.model.head_model, model_hash(file_sha256(path)))
+    head_sha = file_sha256(path)
+    if config.source.mode == "head":
+        return ModelFiles(config.model.head_model, model_hash(head_sha))
+    checkpoint = checkpoint_file(config, source)
+    ckpt_sha = file_sha256(checkpoint)
+    return ModelFiles(config.model.head_model, model_hash(head_sha, ckpt_sha), checkpoint, ckpt_sha)
+
+
+def checkpoint_file(config: Config, source: str = "config") -> Path:
+    """The GANHead checkpoint of a ``sample``/``fit`` job: ``model.checkpoint``, else the embedded one; checked.
+
+    Raises:
+        UserError: one line naming the missing file, the key and how to train one; or the
+            checkpoint's own one-line error when it cannot be read.
+    """
+    from pipeline.training import checkpoint as ckpt_module
+
+    mode = config.source.mode
+    hint = ckpt_module.TRAIN_HINT.replace("then pass --checkpoint ", "then set model.checkpoint: ")
+    if config.model.checkpoint is not None:
+        path = Path(config.model.checkpoint)
+        if not path.is_file():
+            raise UserError(f"{source}: model.checkpoint: {path}: file not found (source.mode: {mode}); {hint}")
+    else:
+        path = ckpt_module.EMBEDDED_CHECKPOINT
+        if not path.is_file():
+            raise UserError(
+                f"{source}: source.mode: {mode} needs a GANHead checkpoint, and the embedded one ({path}) does not "
+                f"exist yet; {hint}, or use source.mode: head"
+            )
+    ckpt_module.load_checkpoint(path)  # a broken file: one line now, not one failure per avatar
+    return path
 
 
 def _contact_sheet(
@@ -167,7 +211,7 @@ def run_batch(
     model = model_files(config, source)
     if executor is None:
         executor = make_executor(config.executor.kind, config.executor.workers, config.executor.ray_address)
-    specs = avatar_specs(config)
+    specs = avatar_specs(config, source)
     selected = set(config.batch.only) or {s.id for s in specs}
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
@@ -177,7 +221,7 @@ def run_batch(
         "config": {"file": source, "hash": sha256_hex(canonical_json(config.model_dump(mode="json", by_alias=True)))},
         "model_hash": model.hash,
         "batch": {
-            "count": config.batch.count,
+            "count": len(specs),
             "seed": config.batch.seed,
             "id_prefix": config.batch.id_prefix,
             "source": config.source.mode,
@@ -222,7 +266,7 @@ def run_batch(
             write()  # what is done stays recorded, even on Ctrl-C
         sheet = None
         if config.preview.enabled:
-            title = f"ganhead run: {config.batch.count} avatars, seed {config.batch.seed}, source {config.source.mode}"
+            title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"
             prev_sheet = (previous or {}).get("contact_sheet")
             sheet = _contact_sheet(out, sorted(entries.values(), key=lambda e: e["index"]), title, prev_sheet)
         manifest = write(final=True, sheet=sheet)

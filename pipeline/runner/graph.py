@@ -16,14 +16,17 @@ from pipeline.errors import UserError
 from pipeline.runner.registry import StageRegistry
 from pipeline.runner.stage import AVATAR, Stage, StageSettings
 
-# source.mode -> the built-in stages of that graph (the source stage is named after the mode)
+# source.mode -> the built-in stages of that graph (the source stage is named after the mode).
+# sample/fit: codes → surface → lods → uvs → textures → asset; the run order follows the inputs:
+#   sample|fit (avatar → codes), extract (codes → surface), lod (surface → lods),
+#   unwrap (lods → uvs), bake (codes, surface, lods, uvs → textures),
+#   rig (codes, surface, lods, uvs, textures → asset)
+MODEL_STAGES = ("extract", "lod", "unwrap", "bake", "rig")
 MODE_STAGES: dict[str, tuple[str, ...]] = {
     "head": ("head", "export", "validate", "preview"),
-    "sample": ("sample", "extract", "lod", "unwrap", "bake", "rig", "export", "validate", "preview"),
-    "fit": ("fit", "extract", "lod", "unwrap", "bake", "rig", "export", "validate", "preview"),
+    "sample": ("sample", *MODEL_STAGES, "export", "validate", "preview"),
+    "fit": ("fit", *MODEL_STAGES, "export", "validate", "preview"),
 }
-# the model-side stages are being written in pipeline/geometry/ and pipeline/build/avatar.py
-MODEL_SIDE_MODULES = "pipeline/geometry/{extract,lod,uv,bake,rig}.py and pipeline/build/avatar.py"
 
 
 class GraphError(UserError):
@@ -108,8 +111,8 @@ def plan(
         source: the config's file name, for messages.
 
     Raises:
-        UserError: a stage of the mode is not available (e.g. ``sample`` before the model-side
-            stages exist), ``stages.extra`` names an unknown stage, ``stages.settings`` has a bad
+        UserError: a stage of the mode is not registered (a registry without built-ins),
+            ``stages.extra`` names an unknown stage, ``stages.settings`` has a bad
             key, or the graph does not connect. One line naming the key.
     """
     from pydantic import ValidationError
@@ -121,9 +124,9 @@ def plan(
     missing = [n for n in builtin if n not in registry]
     if missing:
         raise UserError(
-            f"{source}: source.mode: {config.source.mode!r} needs the stage(s) {', '.join(missing)}, which are not "
-            f"available yet (they need a trained GANHead checkpoint and {MODEL_SIDE_MODULES}); "
-            f"use source.mode: head to build the head model's avatars"
+            f"{source}: source.mode: {config.source.mode!r} needs the stage(s) {', '.join(missing)}, which this "
+            f"stage registry does not hold (they are built-ins of pipeline.stages); use a registry with built-ins, "
+            f"or source.mode: head"
         )
     for i, name in enumerate(config.stages.extra):
         if name not in registry:

@@ -68,6 +68,42 @@ class Artifact:
 
 
 @dataclass(frozen=True)
+class ScanRef:
+    """The scan an avatar fits (mode ``fit``), found without reading it.
+
+    Attributes:
+        id: the scan id (safe as a file name).
+        mesh: the mesh file.
+        params: its FLAME-layout parameter file, or None (the fit stage fits them first).
+        layout: ``ganhead`` or ``faceverse`` (`pipeline.data.scans.load_scan`).
+        root: the folder referenced files must stay inside.
+        sha256: sha256 over the scan's files (mesh, materials, textures, parameters), so an
+            edited scan is fitted again.
+        error: why the scan cannot be used (one line, e.g. an unsafe id), else None.
+    """
+
+    id: str
+    mesh: str
+    params: str | None
+    layout: str
+    root: str
+    sha256: str
+    error: str | None = None
+
+    def facts(self) -> dict[str, Any]:
+        """The JSON form (part of the ``avatar`` artifact's facts)."""
+        return {
+            "id": self.id,
+            "mesh": self.mesh,
+            "params": self.params,
+            "layout": self.layout,
+            "root": self.root,
+            "sha256": self.sha256,
+            "error": self.error,
+        }
+
+
+@dataclass(frozen=True)
 class AvatarSpec:
     """Which avatar a graph builds (the facts of the ``avatar`` root artifact).
 
@@ -77,6 +113,7 @@ class AvatarSpec:
         seed: the avatar's seed, derived from the batch seed and the index.
         source: ``sample``, ``fit`` or ``head``.
         scan: the scan file this avatar fits (mode ``fit``), else None.
+        scan_ref: the scan's files and content hash (mode ``fit``), else None.
     """
 
     id: str
@@ -84,10 +121,20 @@ class AvatarSpec:
     seed: int
     source: str
     scan: str | None = None
+    scan_ref: ScanRef | None = None
 
     def facts(self) -> dict[str, Any]:
-        """The JSON form hashed into the ``avatar`` artifact."""
-        return {"id": self.id, "index": self.index, "seed": self.seed, "source": self.source, "scan": self.scan}
+        """The JSON form hashed into the ``avatar`` artifact (``scan_ref`` only when there is one)."""
+        out: dict[str, Any] = {
+            "id": self.id,
+            "index": self.index,
+            "seed": self.seed,
+            "source": self.source,
+            "scan": self.scan,
+        }
+        if self.scan_ref is not None:
+            out["scan_ref"] = self.scan_ref.facts()
+        return out
 
 
 class StageFailed(Exception):

@@ -4,8 +4,8 @@
 and skin tone drawn from the avatar's seed, turned into a rigged, textured `AvatarAsset` by
 `pipeline.head_asset.head_asset` (lod0 is the model's own mesh; every ``lod.faces`` budget
 below it adds a decimated LOD; textures of ``bake.texture_sizes[0]`` pixels for lod0 and lod1,
-halved for each further LOD). It needs no checkpoint. The ``sample`` and ``fit`` source stages
-belong here too once the model-side stages exist.
+halved for each further LOD). It needs no checkpoint. The GANHead source stages are
+`pipeline.stages.sample` and `pipeline.stages.fit`.
 """
 
 from __future__ import annotations

@@ -27,12 +27,27 @@ A = make_stage("alpha", ("avatar",), ("a",))
 B = make_stage("beta", ("a",), ("b",))
 
 
+BUILTIN_NAMES = ["bake", "export", "extract", "fit", "head", "lod", "preview", "rig", "sample", "unwrap", "validate"]
+MODEL_SIDE = ("extract", "lod", "unwrap", "bake", "rig", "export", "validate", "preview")
+
+
 def test_builtin_stage_inventory():
-    assert sorted(BUILTIN_STAGES) == ["export", "head", "preview", "validate"]
-    assert StageRegistry(entry_points=False).names() == ["export", "head", "preview", "validate"]
+    assert sorted(BUILTIN_STAGES) == BUILTIN_NAMES
+    assert StageRegistry(entry_points=False).names() == BUILTIN_NAMES
     assert MODE_STAGES["head"] == ("head", "export", "validate", "preview")
+    assert MODE_STAGES["sample"] == ("sample", *MODEL_SIDE) and MODE_STAGES["fit"] == ("fit", *MODEL_SIDE)
     for name, cls in BUILTIN_STAGES.items():
         assert cls.name == name and cls.summary() and cls.version >= 1
+
+
+@pytest.mark.parametrize("mode", ["sample", "fit"])
+def test_model_side_graphs_run_in_the_order_their_inputs_give(mode: str):
+    graph = StageGraph.build([BUILTIN_STAGES[n] for n in MODE_STAGES[mode]])
+    assert graph.names == list(MODE_STAGES[mode])
+    assert graph.producers["codes"] == mode and graph.producers["asset"] == "rig"
+    # a texture size or padding change (unwrap's settings) reruns from unwrap; a LOD budget change from lod
+    assert graph.downstream("unwrap") == ["unwrap", "bake", "rig", "export", "validate", "preview"]
+    assert graph.downstream("lod") == ["lod", *graph.downstream("unwrap")]
 
 
 def test_a_registry_without_builtins_holds_only_what_is_registered():

@@ -124,12 +124,16 @@ def test_only_naming_an_unknown_avatar_is_one_line(cli_main, tmp_path: Path, cap
     assert err.count("\n") == 0 and err.startswith("error: --only:") and "avatar_00009" in err
 
 
-def test_sample_mode_names_what_is_missing(cli_main, tmp_path: Path, capsys):
+def test_sample_mode_names_what_is_missing(cli_main, tmp_path: Path, capsys, monkeypatch):
+    from pipeline.training import checkpoint as ckpt_module
+
+    absent = tmp_path / "ganhead_small.safetensors"
+    monkeypatch.setattr(ckpt_module, "EMBEDDED_CHECKPOINT", absent)  # whether or not one has landed
     config = write_config(tmp_path / "sample.yaml", source={"mode": "sample"})
     assert cli_main(["run", str(config), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0
-    assert "source.mode" in err and "sample" in err and "pipeline/build/avatar.py" in err and "checkpoint" in err
+    assert "source.mode" in err and "sample" in err and str(absent) in err and "ganhead train" in err
     assert not (tmp_path / "out").exists()
 
 

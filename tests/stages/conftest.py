@@ -1,4 +1,4 @@
-"""A tiny head-mode job and a session cache the stage tests share for upstream results."""
+"""Tiny jobs (head, sample, fit) and a session cache the stage tests share for upstream results."""
 
 from __future__ import annotations
 
@@ -16,6 +16,16 @@ TINY = {
     "preview": {"size": 64},
     "executor": {"workers": 1},
 }
+# the GANHead graphs at plumbing size: an untrained tiny checkpoint, a 32³ grid, two small LODs
+TINY_MODEL = {
+    "batch": {"count": 1, "seed": 3},
+    "extract": {"resolution": 32, "mise_start": 16},
+    "lod": {"faces": [800, 200]},
+    "bake": {"texture_sizes": [64, 32]},
+    "fit": {"steps": 2, "appearance_steps": 2, "points": 500, "batch": 64, "flame_iterations": 10},
+    "preview": {"size": 64},
+    "executor": {"workers": 1},
+}
 
 
 @pytest.fixture(scope="session")
@@ -28,3 +38,42 @@ def tiny() -> Config:
 def stage_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An OUT folder whose cache the stage tests share (upstream stages run once)."""
     return tmp_path_factory.mktemp("stages") / "out"
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained tiny GANHead checkpoint for the embedded head model."""
+    from pipeline.testing.tiny_ganhead import write_tiny_checkpoint
+
+    return write_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.safetensors")
+
+
+@pytest.fixture(scope="session")
+def tiny_scans(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A dataset folder with one low-resolution synthetic scan (``001_01``, with its FLAME parameters)."""
+    from pipeline.data.synth.dataset import SynthSettings, synth_dataset
+    from pipeline.model.head_model import load_head_model
+
+    root = tmp_path_factory.mktemp("scans")
+    synth_dataset(root, SynthSettings(identities=1, expressions=1, seed=5, resolution=32), load_head_model())
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_sample(tiny_checkpoint: Path) -> Config:
+    """One sampled avatar on the tiny checkpoint at plumbing size."""
+    return config_from_dict(
+        {**TINY_MODEL, "model": {"checkpoint": str(tiny_checkpoint)}, "source": {"mode": "sample"}}, "tiny_sample"
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_fit(tiny_checkpoint: Path, tiny_scans: Path) -> Config:
+    """One avatar fitted to the tiny scan (which has parameters: no FLAME-layout fit) at plumbing size."""
+    scan = tiny_scans / "001_01"
+    data = {
+        **TINY_MODEL,
+        "model": {"checkpoint": str(tiny_checkpoint)},
+        "source": {"mode": "fit", "scans": [str(scan)]},
+    }
+    return config_from_dict(data, "tiny_fit")

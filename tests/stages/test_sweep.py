@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import Config
-from pipeline.runner import StageRegistry, plan
+from pipeline.runner import MODE_STAGES, StageRegistry, plan
 from pipeline.runner.avatar import AvatarJob, avatar_artifact, run_avatar
 from pipeline.runner.batch import avatar_specs, model_files
 from pipeline.runner.cache import ArtifactCache
@@ -31,11 +31,19 @@ def _upstream(graph, name: str) -> list[str]:
     return [n for n in graph.names if n in need]
 
 
+def _config_for(name: str, request: pytest.FixtureRequest) -> Config:
+    """The tiny job whose graph holds ``name``: head mode, else sample, else fit; plug-ins join head mode."""
+    for mode, fixture in (("head", "tiny"), ("sample", "tiny_sample"), ("fit", "tiny_fit")):
+        if name in MODE_STAGES[mode]:
+            return request.getfixturevalue(fixture)
+    tiny = request.getfixturevalue("tiny")
+    return tiny.model_copy(update={"stages": tiny.stages.model_copy(update={"extra": [name]})})
+
+
 @pytest.mark.parametrize("name", REGISTRY.names())
-def test_stage_runs_on_a_tiny_config(name: str, tiny: Config, stage_out: Path, tmp_path: Path):
+def test_stage_runs_on_a_tiny_config(name: str, request: pytest.FixtureRequest, stage_out: Path, tmp_path: Path):
     cls = check_stage_class(REGISTRY.get(name), "sweep")
-    extra = [] if name in plan(tiny, REGISTRY)[0].names else [name]  # plug-ins join the head-mode graph
-    config = tiny.model_copy(update={"stages": tiny.stages.model_copy(update={"extra": extra})})
+    config = _config_for(name, request)
     graph, settings = plan(config, REGISTRY, "tiny")
     assert name in graph.names
     upstream = _upstream(graph, name)
@@ -59,5 +67,6 @@ def test_stage_runs_on_a_tiny_config(name: str, tiny: Config, stage_out: Path, t
     json.dumps(outputs, allow_nan=False)  # facts are plain JSON
     for out in cls.outputs:
         assert (work / out).is_dir()
+        assert any(p.is_file() for p in (work / out).rglob("*")), f"{name}: output {out!r} is empty"
     for out in cls.publish:
         assert any(p.is_file() for p in (work / out).rglob("*")), f"{name}: published output {out!r} is empty"

@@ -1,0 +1,104 @@
+"""``bake``: albedo and tangent-space normal maps per LOD, baked from the full-resolution surface.
+
+For every LOD and its atlas, texels are projected onto the ``surface`` artifact and T's colour and
+N's detail normals (evaluated there by ``extract``) are interpolated (`pipeline.build.avatar.bake_lod`
+over `pipeline.geometry.bake.bake_maps`, a per-face lattice at the extraction grid's spacing).
+The normal map is relative to the asset's own vertex normals, i.e. those of the LOD's *bind
+points* (canonical points minus the pose correctives at the canonical pose), which is what the
+exporters' MikkTSpace tangents are computed from; the bind points need C's pose bases at the LOD
+vertices, so this stage evaluates them (`pipeline.build.avatar.lod_bind_points`; the ``rig``
+stage computes the same points again with the rest of the rig, a cheap network pass).
+
+Maps are written with OpenImageIO as ``maps/<lod>_{albedo,normal}.<ext>`` in ``bake.format``
+(png8, png16 or exr). glTF and the previews need PNG, so for ``exr`` 8-bit PNG copies are written
+too and the asset uses those; the EXR masters stay in this stage's cached artifact.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Literal
+
+from pydantic import Field
+
+from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
+
+if TYPE_CHECKING:
+    from pipeline.config import Config
+
+
+class BakeSettings(StageSettings):
+    """Settings of `BakeStage`."""
+
+    format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format (bake.format).")
+    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, texels (bake.padding).")
+    sample_at: Literal["grid", "texels"] = Field(
+        "grid",
+        description="grid: project a per-face lattice at the extraction grid's spacing (or the texel size, if "
+        "coarser) and interpolate; texels: project every texel.",
+    )
+
+
+class BakeStage(Stage):
+    """Bake albedo and tangent-space normal maps for every LOD from the full-resolution surface."""
+
+    name = "bake"
+    version = 1
+    Settings = BakeSettings
+    inputs = ("codes", "surface", "lods", "uvs")
+    outputs = ("textures",)
+
+    @classmethod
+    def settings_from_config(cls, config: Config) -> BakeSettings:
+        return BakeSettings(format=config.bake.format, padding=config.bake.padding)
+
+    def run(self, inputs: Mapping[str, Artifact], settings: BakeSettings, ctx: StageContext) -> dict[str, dict]:
+        from pipeline.build.avatar import bake_lod, lod_bind_points, lod_facts
+        from pipeline.build.textures import write_maps
+        from pipeline.geometry.bake import surface_locator
+        from pipeline.runner.stage import StageFailed
+        from pipeline.stages._artifacts import (
+            CHUNK,
+            avatar_fields,
+            load_codes,
+            load_lods,
+            load_surface,
+            load_uvs,
+            one_torch_thread,
+        )
+
+        codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
+        surface, surface_facts = load_surface(inputs["surface"])
+        lods = load_lods(inputs["lods"])
+        layouts = load_uvs(inputs["uvs"])
+        if len(layouts) != len(lods):
+            raise StageFailed(f"{len(lods)} LODs but {len(layouts)} UV atlases")
+        locator = surface_locator(surface["points"], surface["faces"])
+        spacing = float(surface_facts["spacing"]) if settings.sample_at == "grid" else None
+        folder = ctx.output_dir("textures")
+        out = []
+        with one_torch_thread():
+            fields = avatar_fields(ctx, codes)
+            binds = [lod_bind_points(fields, level.points, CHUNK) for level in lods]
+        for level, layout, bind in zip(lods, layouts, binds, strict=True):
+            _, maps = bake_lod(
+                level.points,
+                level.faces,
+                bind,
+                layout,
+                locator,
+                surface["color"],
+                surface["normal"],
+                settings.padding,
+                spacing,
+            )
+            files = write_maps(maps, folder / "maps", level.name, settings.format)
+            if settings.format == "exr":  # the asset's textures must be PNG (glTF, previews)
+                files = write_maps(maps, folder / "png", level.name, "png8")
+            out.append(
+                {
+                    **lod_facts(level, layout, maps),
+                    "files": {role: path.relative_to(folder).as_posix() for role, path in sorted(files.items())},
+                }
+            )
+        return {"textures": {"format": settings.format, "lods": out}}

@@ -1,0 +1,88 @@
+"""``rig``: the rig from GANHead's learned bases, and the `AvatarAsset` that the exporters write.
+
+At every LOD vertex C(D(x, β)) gives the skin weights W (4 influences kept), the 50 expression
+bases E and the 36 pose-corrective bases P; they become ``exp_*``, ``pose_*`` and the 52 ARKit
+blendshapes (the head model's ARKit maps), the bind points are the canonical points minus the pose
+correctives at the canonical pose, and the skeleton is FLAME's at J(β) bound in the canonical pose
+(`pipeline.build.avatar.rig_lods` over `pipeline.geometry.rig`). With the atlases (``uvs``) and
+baked maps (``textures``) this makes the avatar's `AvatarAsset` (metres, Y up, face +Z), stored as
+the ``asset`` artifact (`pipeline.runner.asset_io.save_asset`, textures copied in).
+
+``metadata``: source, seed (sampled) or scan id (fitted), latent hash, β, the run's model hash,
+LOD budgets and counts, and ``build`` (extraction and per-LOD facts; no timings, so equal inputs
+give byte-identical assets).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
+
+if TYPE_CHECKING:
+    from pipeline.config import Config
+
+
+class RigSettings(StageSettings):
+    """Settings of `RigStage` (none yet: the rig follows from the model and the LODs)."""
+
+
+class RigStage(Stage):
+    """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
+
+    name = "rig"
+    version = 1
+    Settings = RigSettings
+    inputs = ("codes", "surface", "lods", "uvs", "textures")
+    outputs = ("asset",)
+
+    @classmethod
+    def settings_from_config(cls, config: Config) -> RigSettings:
+        return RigSettings()
+
+    def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
+        from pipeline.asset import AvatarAsset
+        from pipeline.build.avatar import asset_metadata, lod_mesh, rig_lods, rig_maps_of
+        from pipeline.head_asset import vertex_normals
+        from pipeline.runner.asset_io import save_asset
+        from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
+
+        codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
+        lods = load_lods(inputs["lods"])
+        layouts = load_uvs(inputs["uvs"])
+        textures = inputs["textures"]
+        baked = textures.meta["lods"]
+        if not len(lods) == len(layouts) == len(baked):
+            raise StageFailed(f"{len(lods)} LODs, {len(layouts)} UV atlases and {len(baked)} baked LODs")
+        rig_maps = rig_maps_of(ctx.resource("head_model"))
+        with one_torch_thread():
+            fields = avatar_fields(ctx, codes)
+            skeleton, rigs = rig_lods(fields, [level.points for level in lods], CHUNK, rig_maps)
+        meshes = []
+        for level, layout, rig, facts in zip(lods, layouts, rigs, baked, strict=True):
+            files = {role: textures.path / rel for role, rel in facts["files"].items()}
+            normals = vertex_normals(rig.points, level.faces)
+            meshes.append(lod_mesh(level.name, level.faces, level.part_faces(), rig, layout, normals, files))
+        info = codes.info
+        extra = {"source": info["source"], "latent_hash": info["latent_hash"], "model_hash": ctx.model_hash}
+        if info["source"] == "sample":
+            extra["seed"] = int(info["seed"])
+        if info.get("scan"):
+            extra["scan"] = str(info["scan"])
+        surface = inputs["surface"].meta
+        build = {k: v for k, v in surface.items() if k not in ("part_names", "grid", "spacing")}
+        build["lods"] = [{k: v for k, v in f.items() if k != "files"} for f in baked]
+        metadata = {
+            **asset_metadata(fields.betas, [level.budget for level in lods], meshes, extra),
+            "build": build,
+        }
+        asset = AvatarAsset(ctx.avatar.id, meshes, skeleton, rig_maps, metadata)
+        save_asset(asset, ctx.output_dir("asset"))
+        return {
+            "asset": {
+                "content_hash": asset.content_hash(),
+                "latent_hash": info["latent_hash"],
+                "lods": [{"name": m.name, "points": m.n_points, "faces": m.n_faces} for m in meshes],
+            }
+        }

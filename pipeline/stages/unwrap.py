@@ -1,0 +1,68 @@
+"""``unwrap``: a UV atlas per LOD, charted and packed by xatlas for that LOD's texture size.
+
+`pipeline.build.avatar.unwrap_lod` (`pipeline.geometry.uv.unwrap`) on every LOD of the ``lods``
+artifact. The atlas depends on the texture size (charts are packed at most that many texels
+wide, with ``bake.padding`` texels between them), which is why a change of ``bake.texture_sizes``
+or ``bake.padding`` reruns this stage and everything after it, and nothing before.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+from pydantic import Field
+
+from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
+from pipeline.stages.extract import _geometry_default
+
+if TYPE_CHECKING:
+    from pipeline.config import Config
+
+
+class UnwrapSettings(StageSettings):
+    """Settings of `UnwrapStage`."""
+
+    texture_sizes: list[int] = Field(
+        default_factory=lambda: [2048, 1024, 512, 256],
+        min_length=1,
+        description="Texture size per LOD the atlases are packed for (bake.texture_sizes).",
+    )
+    padding: int = Field(4, ge=0, le=64, description="Gap around charts, texels (bake.padding).")
+    max_chart_fraction: float | None = Field(
+        default_factory=lambda: _geometry_default("uv", "DEFAULT_MAX_CHART_FRACTION"),
+        gt=0.0,
+        le=1.0,
+        description="Largest chart as a share of a LOD's area, for LODs over 20k faces; None: unbounded.",
+    )
+
+
+class UnwrapStage(Stage):
+    """Chart and pack a UV atlas for every LOD (xatlas), sized for its texture."""
+
+    name = "unwrap"
+    version = 1
+    Settings = UnwrapSettings
+    inputs = ("lods",)
+    outputs = ("uvs",)
+
+    @classmethod
+    def settings_from_config(cls, config: Config) -> UnwrapSettings:
+        return UnwrapSettings(texture_sizes=list(config.bake.texture_sizes), padding=config.bake.padding)
+
+    def run(self, inputs: Mapping[str, Artifact], settings: UnwrapSettings, ctx: StageContext) -> dict[str, dict]:
+        from pipeline.build.avatar import unwrap_lod
+        from pipeline.runner.stage import StageFailed
+        from pipeline.stages._artifacts import load_lods, save_uvs
+
+        lods = load_lods(inputs["lods"])
+        if len(lods) != len(settings.texture_sizes):
+            raise StageFailed(
+                f"{len(lods)} LODs but {len(settings.texture_sizes)} texture sizes (bake.texture_sizes: one per LOD)"
+            )
+        layouts = [
+            unwrap_lod(level.points, level.faces, size, settings.padding, settings.max_chart_fraction)
+            for level, size in zip(lods, settings.texture_sizes, strict=True)
+        ]
+        facts = save_uvs(ctx.output_dir("uvs"), [level.name for level in lods], layouts)
+        return {"uvs": {"lods": facts}}

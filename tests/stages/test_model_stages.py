@@ -1,0 +1,140 @@
+"""The GANHead stages (sample, fit, extract, lod, unwrap, bake, rig) on a tiny untrained checkpoint.
+
+Plumbing, not looks: the stages must chain, store plain arrays, equal `build_avatar` bit for bit,
+list and hash scans, and fit a scan without parameters end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config import Config
+from pipeline.errors import UserError
+from pipeline.runner import MODE_STAGES, StageRegistry, plan, run_batch
+from pipeline.runner.asset_io import load_arrays, load_asset
+from pipeline.runner.avatar import AvatarJob, run_avatar
+from pipeline.runner.batch import avatar_specs, model_files
+from pipeline.runner.manifest import manifest_schema
+from pipeline.runner.stage import Artifact, StageContext
+from pipeline.stages.fit import find_scans
+from pipeline.stages.sample import SampleSettings, SampleStage
+from pipeline.validation import validate_paths
+
+REGISTRY = StageRegistry(entry_points=False)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small tensors on shared cores: one torch thread is faster."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _sample(config: Config, tmp_path: Path, settings: SampleSettings, seed: int) -> dict[str, np.ndarray]:
+    model = model_files(config)
+    spec = avatar_specs(config)[0]
+    work = tmp_path / f"sample_{seed}_{settings.truncation}"
+    ctx = StageContext(type(spec)(spec.id, spec.index, seed, spec.source), work, model.hash, model.resources())
+    SampleStage().run({}, settings, ctx)
+    arrays, facts = load_arrays(work / "codes", "codes")
+    assert facts["seed"] == seed and facts["source"] == "sample"
+    return arrays
+
+
+def test_sampled_codes_depend_on_the_seed_and_shrink_with_truncation(tiny_sample: Config, tmp_path: Path):
+    a = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7), 11)
+    again = _sample(tiny_sample, tmp_path / "again", SampleSettings(truncation=0.7), 11)
+    other = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7), 12)
+    mean = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.0), 11)
+    assert all(np.array_equal(a[k], again[k]) for k in a)
+    assert not np.array_equal(a["z_shape"], other["z_shape"]) and not np.array_equal(a["betas"], other["betas"])
+    assert a["betas"].shape == (100,) and 0 < np.abs(a["betas"]).max() <= 0.7 * 2.5 + 1e-9
+    assert not mean["betas"].any()  # t = 0: the mean codes in FLAME's mean shape
+    trained = model_files(tiny_sample).resources()["ganhead"]()
+    np.testing.assert_array_equal(mean["z_shape"], trained.code_stats.mean["z_shape"].numpy())
+
+
+def test_stages_build_exactly_what_build_avatar_builds(tiny_sample: Config, stage_out: Path, tmp_path: Path):
+    from pipeline.build.avatar import build_avatar, build_settings
+    from pipeline.stages._artifacts import load_codes
+
+    graph, settings = plan(tiny_sample, REGISTRY, "tiny")
+    upto = tuple(s for s in graph.stages if s.name in ("sample", "extract", "lod", "unwrap", "bake", "rig"))
+    model = model_files(tiny_sample)
+    result = run_avatar(AvatarJob(avatar_specs(tiny_sample)[0], upto, settings, stage_out, model))
+    assert result["status"] == "ok", result["error"]
+    asset = load_asset(stage_out / result["artifacts"]["asset"]["path"])
+    codes, _ = load_codes(Artifact("codes", "", stage_out / result["artifacts"]["codes"]["path"]), asset.asset_id)
+    trained = model.resources()["ganhead"]()
+    head = model.resources()["head_model"]()
+    ext, cfg = tiny_sample.extract, tiny_sample
+    build = build_settings(ext.resolution, cfg.lod.faces, cfg.bake.texture_sizes, mise_start=ext.mise_start)
+    reference = build_avatar(trained.model, codes, build, tmp_path, head_model=head)
+    assert asset.content_hash() == reference.content_hash()
+    for mine, theirs in zip(asset.lods, reference.lods, strict=True):
+        np.testing.assert_array_equal(mine.normals, theirs.normals)
+        for role in ("albedo", "normal"):
+            assert Path(mine.textures[role]).read_bytes() == Path(theirs.textures[role]).read_bytes()
+    build_facts = {k: v for k, v in reference.metadata["build"].items() if not k.endswith("seconds")}
+    build_facts["lods"] = [{k: v for k, v in lod.items() if not k.endswith("seconds")} for lod in build_facts["lods"]]
+    assert asset.metadata["build"] == build_facts  # the same facts, without the timings
+    for name in ("surface", "lods", "uvs"):  # artifacts between stages are plain arrays + JSON, no pickle
+        folder = stage_out / result["artifacts"][name]["path"]
+        assert sorted(p.suffix for p in folder.iterdir()) == [".bin", ".json"]
+
+
+def test_find_scans_lists_mesh_files_scan_folders_and_datasets(tiny_scans: Path, tmp_path: Path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_scans, data)
+    (data / "index.csv").unlink()
+    (data / "nomesh").mkdir()
+    scan = data / "001_01"
+    by_file, by_folder = find_scans([scan / "001_01.ply", scan])
+    assert by_file.id == by_folder.id == "001_01" and by_file.params == str(scan / "001_01_flame.npz")
+    assert by_file.sha256 == by_folder.sha256 and by_file.error is None
+    listed = find_scans([data])
+    assert [r.id for r in listed] == ["001_01", "nomesh"]
+    assert listed[0].sha256 == by_file.sha256 and "no mesh file" in listed[1].error
+    np.savez(scan / "001_01_flame.npz", **{**np.load(scan / "001_01_flame.npz"), "scale": np.float32(1.01)})
+    assert find_scans([scan])[0].sha256 != by_file.sha256  # edited parameters: fitted again
+    with pytest.raises(UserError, match=r"tiny: source.scans\[1\]: .*nothing: no such file"):
+        find_scans([scan, tmp_path / "nothing"], "tiny")
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(UserError, match=r"source.scans\[0\]: .*expected a mesh"):
+        find_scans([tmp_path / "notes.txt"])
+
+
+def test_fit_mode_fits_a_scan_without_parameters_and_reports_a_bad_one(
+    tiny_fit: Config, tiny_scans: Path, tmp_path: Path
+):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_scans, data)
+    (data / "index.csv").write_text("id,identity,expression,hair_family\n001_01,1,1,\nbroken,2,1,\n")
+    (data / "001_01" / "001_01_flame.npz").unlink()  # the stage fits FLAME first
+    (data / "broken").mkdir()
+    config = tiny_fit.model_copy(update={"source": tiny_fit.source.model_copy(update={"scans": [data]})})
+    result = run_batch(config, tmp_path / "out", source="tiny_fit")
+    m = result.manifest
+    jsonschema.Draft202012Validator(manifest_schema()).validate(m)
+    assert m["stages"] == list(MODE_STAGES["fit"]) and m["batch"]["count"] == 2
+    good, bad = m["avatars"]
+    assert good["status"] == "ok", good["error"]
+    assert good["status"] == "ok" and good["source"] == "fit" and good["scan"].endswith("001_01.ply")
+    assert bad["status"] == "failed" and bad["failed_stage"] == "fit" and "no mesh file" in bad["error"]
+    assert result.failed == [bad["id"]]
+    codes = json.loads((tmp_path / "out" / good["artifacts"]["codes"]["path"] / "codes.json").read_text())
+    assert codes["facts"]["flame"]["from"] == "fit" and codes["facts"]["scan"] == "001_01"
+    assert set(codes["arrays"]) == {"z_shape", "z_detail", "z_color", "betas", "expression", "pose"}
+    asset = load_asset(tmp_path / "out" / good["artifacts"]["asset"]["path"])
+    assert asset.metadata["source"] == "fit" and asset.metadata["scan"] == "001_01"
+    assert "seed" not in asset.metadata
+    assert validate_paths([tmp_path / "out" / good["id"]]).passed
