@@ -11,8 +11,9 @@ model:
   checkpoint: null  # null: the embedded GANHead checkpoint
 source:
   # For now `head`: the crowd is the embedded head model with a random identity (β) and skin tone
-  # per avatar, so `ganhead run` works on a fresh machine with no GANHead checkpoint. Switch to
-  # `sample` once a trained checkpoint and the model-side stages (extract ... rig) exist.
+  # per avatar. `sample` builds GANHead avatars from the embedded checkpoint (sample → extract →
+  # lod → unwrap → bake → rig); that checkpoint is still undertrained (blurred faces), so it is
+  # not the default yet. `fit` fits GANHead to the scans listed under source.scans.
   # In head mode lod0 is the head model's own mesh (8,792 triangles), each smaller lod.faces budget
   # adds a LOD, and bake.texture_sizes[0] sizes the lod0/lod1 textures (halved after); extract is unused.
   mode: head        # sample | fit | head
