@@ -21,6 +21,7 @@ from pipeline.animation.sequence import FlameSequence, load_sequence, save_seque
 from pipeline.asset_names import ARKIT_NAMES
 from pipeline.cli import animate as animate_cli
 from pipeline.errors import UserError
+from pipeline.testing.tools import blender_python
 from pipeline.testing.toy_asset import toy_asset, toy_rig_maps
 
 LIVE_LINK_HEADER = (
@@ -215,19 +216,6 @@ def test_animate_is_registered_on_the_ganhead_command():
     assert "animate" in names, "register it in pipeline/cli/__init__.py: app.add_typer(animate.app)"
 
 
-def _blender_python() -> Path:
-    """The Blender venv's python (``GANHEAD_BLENDER_PYTHON`` or ``.venv-blender``): fail under CI, else skip."""
-    repo = Path(__file__).resolve().parents[2]
-    configured = os.environ.get("GANHEAD_BLENDER_PYTHON")
-    python = Path(configured) if configured else repo / ".venv-blender" / "bin" / "python"
-    if not python.exists():
-        message = f"no Blender python at {python}: run `bash .ci/setup_blender.sh`"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {message}")
-        pytest.skip(message)
-    return python
-
-
 def test_blender_import_of_the_animate_file_plays_the_animation(asset, asset_file, tmp_path):
     csv_path = write_live_link_csv(tmp_path / "take.csv", [0.0, 0.5, 1.0, 0.5], head_yaw=0.1)
     out = tmp_path / "take.usda"
@@ -235,7 +223,7 @@ def test_blender_import_of_the_animate_file_plays_the_animation(asset, asset_fil
     assert result.exit_code == 0, result.output
     check = Path(__file__).resolve().parents[1] / "exporters" / "blender_check.py"
     run = subprocess.run(
-        [str(_blender_python()), str(check), str(out), "--frames", "0,1,2,3"],
+        [str(blender_python()), str(check), str(out), "--frames", "0,1,2,3"],
         capture_output=True,
         text=True,
         timeout=300,

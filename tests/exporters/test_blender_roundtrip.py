@@ -24,6 +24,7 @@ from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset
 from pipeline.geometry.skinning import skin_lod
 from pipeline.head_asset import head_asset
 from pipeline.model.head_model import load_head_model
+from pipeline.testing.tools import blender_python
 
 REPO = Path(__file__).resolve().parents[2]
 CHECK_SCRIPT = Path(__file__).with_name("blender_check.py")
@@ -46,19 +47,6 @@ def demo_sequence(n_frames: int = 10) -> FlameSequence:
     expression[:, 0] = np.linspace(-4.0, 2.0, n_frames)
     expression[:, 2] = 1.5 * np.sin(2 * np.pi * s)
     return FlameSequence(pose, expression, 24.0)
-
-
-def blender_python() -> Path:
-    """The Blender venv's python, or fail (CI) / skip (elsewhere) saying how to get it."""
-    configured = os.environ.get("GANHEAD_BLENDER_PYTHON")
-    python = Path(configured) if configured else REPO / ".venv-blender" / "bin" / "python"
-    if not python.exists():
-        source = "GANHEAD_BLENDER_PYTHON" if configured else "the default .venv-blender"
-        message = f"no Blender python at {python} ({source}): run `bash .ci/setup_blender.sh`"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {message}")
-        pytest.skip(message)
-    return python
 
 
 def run_blender_check(usd: Path, *extra: str) -> dict:

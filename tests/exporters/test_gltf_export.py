@@ -9,7 +9,6 @@ Khronos glTF validator (node, `.ci/node/validate_gltf.mjs`). The validator test 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import struct
 import subprocess
@@ -25,6 +24,7 @@ from exporters.gltf import export_glb
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, Skeleton
 from pipeline.errors import UserError
 from pipeline.geometry.skinning import rodrigues, skin_lod
+from pipeline.testing.tools import missing_tool
 from pipeline.testing.toy_asset import toy_asset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -410,10 +410,7 @@ def _validator() -> list[str]:
     elif not VALIDATOR_MODULE.exists():
         missing = f"the npm module gltf-validator is not installed in {VALIDATOR_MODULE.parents[1]}"
     if missing:
-        message = f"{missing}: run `bash .ci/setup_node.sh`"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {message}")
-        pytest.skip(message)
+        missing_tool(f"{missing}: run `bash .ci/setup_node.sh`")
     return [node, str(VALIDATOR_SCRIPT)]
 
 

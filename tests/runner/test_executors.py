@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 from pathlib import Path
 
 import jsonschema
@@ -13,6 +12,7 @@ import pytest
 from pipeline.errors import UserError
 from pipeline.runner import LocalExecutor, run_batch
 from pipeline.runner.manifest import manifest_schema
+from pipeline.testing.tools import missing_tool
 
 from .conftest import tiny_config
 
@@ -39,10 +39,7 @@ def test_process_pool_gives_the_same_hashes(finished_run: Path, tmp_path: Path):
 
 def _ray_or_fail():
     if importlib.util.find_spec("ray") is None:
-        message = "ray is not installed (pip install -e '.[ray]')"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI=true but {message}")
-        pytest.skip(message)
+        missing_tool("ray is not installed (pip install -e '.[ray]')")
 
 
 def test_ray_gives_the_same_hashes_as_local(finished_run: Path, tmp_path: Path):
