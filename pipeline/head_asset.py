@@ -31,12 +31,12 @@ import xatlas
 from scipy import ndimage, sparse
 
 from exporters.textures import write_image
-from pipeline.asset import INFLUENCES, JOINT_NAMES, AvatarAsset, BlendShape, LodMesh, RigMaps, Skeleton
+from pipeline.asset import JOINT_NAMES, AvatarAsset, LodMesh, RigMaps, Skeleton
 from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
 from pipeline.errors import UserError
+from pipeline.geometry.attributes import sparse_shape, top_influences, vertex_normals
 from pipeline.geometry.skinning import skin_lod
 
-SPARSE_THRESHOLD = 1e-6  # metres: offsets below this are dropped from the sparse targets
 EXPRESSION_COLUMNS = slice(300, 350)
 DEFAULT_LOD_FRACTIONS = (0.5, 0.25, 0.1)  # lod1..lod3 triangle budgets as fractions of lod0
 DEFAULT_SKIN_TONE = (0.90, 0.72, 0.60)
@@ -66,54 +66,6 @@ class HeadModelLike(Protocol):
 
 
 # ---------------------------------------------------------------------------------------- helpers
-
-
-def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
-
-    Args:
-        points: (V, 3) float positions.
-        faces: (F, 3) int counter-clockwise triangles.
-
-    Returns:
-        (V, 3) float32 unit normals (+Y for vertices no face touches).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    tri = p[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(length > 1e-20, n / np.where(length > 1e-20, length, 1.0), np.array([0.0, 1.0, 0.0]))
-    return n.astype(np.float32)
-
-
-def top_influences(weights: np.ndarray, k: int = INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` largest influences per vertex, sorted by weight and renormalised.
-
-    Args:
-        weights: (V, J) float non-negative dense skin weights.
-        k: influences to keep (≤ J).
-
-    Returns:
-        (V, k) int32 joint indices and (V, k) float32 weights (descending, rows sum to 1).
-    """
-    w = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
-    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
-    top = np.take_along_axis(w, order, axis=1)
-    sums = top.sum(axis=1, keepdims=True)
-    top = np.where(sums > 0, top / np.where(sums > 0, sums, 1.0), np.eye(1, k))
-    return order.astype(np.int32), top.astype(np.float32)
-
-
-def sparse_shape(name: str, dense: np.ndarray, group: str, threshold: float = SPARSE_THRESHOLD) -> BlendShape:
-    """A sparse BlendShape from dense (V, 3) offsets (metres), keeping ≥ 1 point."""
-    mag = np.linalg.norm(dense, axis=1)
-    idx = np.nonzero(mag > threshold)[0]
-    if idx.size == 0:
-        idx = np.array([int(np.argmax(mag))])
-    return BlendShape(name, dense[idx].astype(np.float32), idx.astype(np.int32), group)
 
 
 def _collapse_matrix(mapping: np.ndarray, n_out: int) -> sparse.csr_matrix:

@@ -42,12 +42,12 @@ from pipeline.build.fields import AvatarFields, ganhead_fields
 from pipeline.build.textures import write_maps
 from pipeline.config import BakeSettings, ExtractSettings, LodSettings
 from pipeline.errors import UserError, WorkFailed
+from pipeline.geometry.attributes import vertex_normals
 from pipeline.geometry.bake import BakedMaps, SurfaceLocator, bake_maps, surface_locator
 from pipeline.geometry.extract import DEFAULT_NEAR, Surface, extract_surface, grid_around, refinement_levels
 from pipeline.geometry.lod import LodLevel, build_lods
 from pipeline.geometry.rig import LearnedBases, LodRig, bind_points, evaluate_bases, rig_lod, skeleton_from_joints
 from pipeline.geometry.uv import DEFAULT_MAX_CHART_FRACTION, UvLayout, unwrap
-from pipeline.head_asset import vertex_normals
 
 Progress = Callable[[str, float], None]
 STAGES = ("extract", "lod", "fields", "rig", "texture")

@@ -245,7 +245,8 @@ def template_fields(
     import trimesh
     from scipy.spatial import cKDTree
 
-    from pipeline.head_asset import albedo_vertex_colors, vertex_normals
+    from pipeline.geometry.attributes import vertex_normals
+    from pipeline.head_asset import albedo_vertex_colors
 
     frame = frame or ModelFrame.for_head_model(head_model)
     beta = _as_betas(betas)

@@ -33,13 +33,13 @@ import numpy as np
 
 from pipeline.asset import JOINT_NAMES, BlendShape, RigMaps, Skeleton
 from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
+from pipeline.geometry.attributes import SPARSE_THRESHOLD, sparse_shape, top_influences
 from pipeline.geometry.skinning import (
     joint_world_transforms,
     linear_blend_skinning,
     pose_feature,
     skinning_transforms,
 )
-from pipeline.head_asset import SPARSE_THRESHOLD, sparse_shape, top_influences
 
 BasesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 

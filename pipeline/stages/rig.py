@@ -44,7 +44,7 @@ class RigStage(Stage):
     def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.asset import AvatarAsset
         from pipeline.build.avatar import asset_metadata, lod_mesh, rig_lods, rig_maps_of
-        from pipeline.head_asset import vertex_normals
+        from pipeline.geometry.attributes import vertex_normals
         from pipeline.runner.asset_io import save_asset
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from pipeline.geometry.attributes import vertex_normals
 from pipeline.geometry.bake import (
     FLAT_NORMAL,
     bake_maps,
@@ -19,7 +20,6 @@ from pipeline.geometry.bake import (
 )
 from pipeline.geometry.lod import build_lods
 from pipeline.geometry.uv import unwrap
-from pipeline.head_asset import vertex_normals
 
 SIZE = 128
 
