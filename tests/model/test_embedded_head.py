@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import pipeline
+from pipeline.testing.tools import missing_tool
 
 NPZ = Path(pipeline.__file__).parent / "model" / "data" / "head_model.npz"
 ARKIT_52 = (
@@ -278,9 +279,7 @@ def test_rebuild_is_byte_identical(tmp_path: Path) -> None:
     from pipeline.model.build_embedded import main
 
     if not os.environ.get("ANNY_WHEEL"):
-        if os.environ.get("CI") == "true":
-            pytest.fail("ANNY_WHEEL is not set: .ci/run downloads anny==0.6.2 and sets it")
-        pytest.skip("set ANNY_WHEEL to the anny-0.6.2 wheel (pip download --no-deps anny==0.6.2) to rebuild")
+        missing_tool("ANNY_WHEEL is not set: point it at `pip download --no-deps anny==0.6.2` (.ci/run does)")
     out = tmp_path / "head_model.npz"
     assert main(["--wheel", os.environ["ANNY_WHEEL"], "--out", str(out)]) == 0
     assert out.read_bytes() == NPZ.read_bytes()
