@@ -202,18 +202,24 @@ PAPER = Preset(
     deshape=MLPSpec(width=128, depth=4),
 )
 
+# ``small`` is trained in the data frame (`pipeline.training.dataset.data_frame`: a bust spans ±0.9,
+# about 3.6 units per metre against the reference frame's 6), so its encodings reach two octaves
+# higher than a literal shrink of ``paper`` would: G's PE period 0.2 units (≈ 5.5 cm), T's 0.05
+# (≈ 1.4 cm: lips, brows, eyes), and a volume 32 deep instead of 16 (≈ 1.7 cm per voxel front to
+# back). C gets a 3-frequency PE (shortest period 1.6 units, smooth enough for Broyden) so the
+# lip line of the skinning weights and the face-only expression bases can be resolved.
 SMALL = Preset(
     name="small",
     dim_shape=64,
     dim_detail=32,
     dim_color=32,
-    generator=GeneratorSpec(base_channels=64, base_size=(2, 8, 8), n_blocks=3, min_channels=16),
+    generator=GeneratorSpec(base_channels=64, base_size=(4, 8, 8), n_blocks=3, min_channels=16),
     occupancy=MLPSpec(
-        width=128, depth=4, multires=4, skip_in=(4,), activation="relu", geometric_init=True, init_bias=1.0
+        width=128, depth=4, multires=6, skip_in=(4,), activation="relu", geometric_init=True, init_bias=1.0
     ),
-    normal=MLPSpec(width=128, depth=4, multires=6, skip_in=(2,), activation="relu"),
-    color=MLPSpec(width=128, depth=4, multires=6, skip_in=(2,), activation="relu"),
-    bases=MLPSpec(width=64, depth=4, activation="silu", feature_layer=2),
+    normal=MLPSpec(width=128, depth=4, multires=8, skip_in=(2,), activation="relu"),
+    color=MLPSpec(width=128, depth=4, multires=8, skip_in=(2,), activation="relu"),
+    bases=MLPSpec(width=64, depth=4, multires=3, activation="silu", feature_layer=2),
     deshape=MLPSpec(width=64, depth=4, activation="silu"),
 )
 

@@ -44,7 +44,17 @@ LBS_MAX_DISTANCE_M = 0.316 / 6.0  # GANHead's FlameLoss radius (sqrt 0.1 in its 
 TAG_ORDER = 1
 TAG_POINTS = 2
 STAGE1_KEYS = ("occ_points", "occ_labels", "near_lbs", "near_lbs_distance", "lbs_vertex", "betas", "expression", "pose")
-STAGE2_KEYS = ("surface_points", "surface_normals", "surface_colors", "betas", "expression", "pose")
+STAGE2_KEYS = (
+    "surface_points",
+    "surface_normals",
+    "surface_colors",
+    "surface_lbs",
+    "surface_lbs_distance",
+    "lbs_vertex",
+    "betas",
+    "expression",
+    "pose",
+)
 PARAM_KEYS = ("betas", "expression", "pose")
 
 
@@ -60,6 +70,11 @@ class SamplingSpec:
         lbs_max_distance_m: pseudo-GT kept for points closer than this to their vertex, metres.
         bone_points: jittered points per bone for the first-epoch bone occupancy loss.
         bone_jitter: std of the jitter along the bone (fraction of its length).
+        face_fraction: share of the near-surface (stage 1) and surface (stage 2) points drawn from
+            the face: points whose nearest head-model vertex is in the face mask and within
+            ``face_gate_m``. The face is about a tenth of a bust's surface but holds the detail
+            (eyes, lips) a viewer judges; 0 draws uniformly, as the reference does.
+        face_gate_m: distance to the nearest face vertex that counts as face, metres.
     """
 
     near: int = 2000
@@ -69,6 +84,8 @@ class SamplingSpec:
     lbs_max_distance_m: float = LBS_MAX_DISTANCE_M
     bone_points: int = 5
     bone_jitter: float = 0.1
+    face_fraction: float = 0.4
+    face_gate_m: float = 0.01
 
 
 @dataclass
@@ -211,17 +228,25 @@ class TrainingCache:
         frame: the model frame (from the model being trained).
         sampling: points per step.
         max_resident: scans kept in memory at once (least recently used are dropped).
+        face_vertices: (V,) bool face mask of the head model, for ``sampling.face_fraction``;
+            None draws every point uniformly.
 
     Raises:
         UserError: no usable index or no scans.
     """
 
     def __init__(
-        self, root: str | Path, frame: ModelFrame, sampling: SamplingSpec = SamplingSpec(), max_resident: int = 512
+        self,
+        root: str | Path,
+        frame: ModelFrame,
+        sampling: SamplingSpec = SamplingSpec(),
+        max_resident: int = 512,
+        face_vertices: np.ndarray | None = None,
     ) -> None:
         self.root = Path(root)
         self.frame = frame
         self.sampling = sampling
+        self.face_vertices = None if face_vertices is None else np.asarray(face_vertices, bool)
         self.max_resident = max(1, int(max_resident))
         index = read_index(self.root)
         self.head_model_sha256 = str(index.get("head_model", {}).get("sha256", ""))
@@ -276,6 +301,7 @@ class TrainingCache:
             out["occ_labels"] = labels.astype(np.float32)
             out["near_vertex"] = vertex
             out["near_mask"] = raw["near_lbs_distance"] < self.sampling.lbs_max_distance_m
+            out["near_face"] = self._face_points(path, vertex, raw["near_lbs_distance"])
         else:
             points = raw["surface_points"]
             if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
@@ -286,7 +312,25 @@ class TrainingCache:
             out["surface_points"] = np.asarray(self.frame.to_model(points.astype(np.float32)), np.float32)
             out["surface_normals"] = raw["surface_normals"].astype(np.float32)
             out["surface_colors"] = (2.0 * raw["surface_colors"] - 1.0).astype(np.float32)
+            if raw["surface_lbs"].shape != (len(points),) or raw["surface_lbs_distance"].shape != (len(points),):
+                raise UserError(f"{path}: surface_lbs: lengths do not match surface_points ({len(points)} points)")
+            vertex = raw["lbs_vertex"].astype(np.int64)[raw["surface_lbs"].astype(np.int64)]
+            out["surface_face"] = self._face_points(path, vertex, raw["surface_lbs_distance"])
         return out
+
+    def _face_points(self, path: Path, vertex: np.ndarray, distance: np.ndarray) -> np.ndarray:
+        """(K,) int64 indices of the points that count as face (empty without a face mask)."""
+        if self.face_vertices is None or self.sampling.face_fraction <= 0:
+            return np.zeros(0, np.int64)
+        if vertex.size and int(vertex.max()) >= len(self.face_vertices):
+            raise UserError(f"{path}: lbs_vertex: vertex {int(vertex.max())} is outside the head model")
+        return np.flatnonzero(self.face_vertices[vertex] & (distance < self.sampling.face_gate_m))
+
+    def _draw(self, rng: np.random.Generator, n: int, face: np.ndarray, count: int) -> np.ndarray:
+        """``count`` indices into ``n`` points, ``face_fraction`` of them from ``face`` when it is not empty."""
+        n_face = round(self.sampling.face_fraction * count) if len(face) else 0
+        rest = rng.integers(0, n, size=count - n_face)
+        return np.concatenate([face[rng.integers(0, len(face), size=n_face)], rest]) if n_face else rest
 
     # ------------------------------------------------------------------------------ batches
     def rows(self, stage: int, step: int, batch_size: int, seed: int) -> np.ndarray:
@@ -313,7 +357,7 @@ class TrainingCache:
         for row in rows:
             scan = self._scan(int(row), 1)
             n = len(scan["occ_points"]) // 2
-            near = rng.integers(0, n, size=s.near)
+            near = self._draw(rng, n, scan["near_face"], s.near)
             uniform = n + rng.integers(0, n, size=s.uniform)
             pick = np.concatenate([near, uniform])
             fields["points"].append(scan["occ_points"][pick])
@@ -344,7 +388,7 @@ class TrainingCache:
         fields: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "normals", "colors", *PARAM_KEYS)}
         for row in rows:
             scan = self._scan(int(row), 2)
-            pick = rng.integers(0, len(scan["surface_points"]), size=self.sampling.surface)
+            pick = self._draw(rng, len(scan["surface_points"]), scan["surface_face"], self.sampling.surface)
             fields["points"].append(scan["surface_points"][pick])
             fields["normals"].append(scan["surface_normals"][pick])
             fields["colors"].append(scan["surface_colors"][pick])

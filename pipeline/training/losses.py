@@ -12,6 +12,11 @@ Stage 1 (G, generator, C, D, z_shape), with the reference's weights:
   ``(100 ΣSE(E) + 100 ΣSE(P) + 0.2 ΣSE(W)) / n_kept``. The reference searches the nearest
   vertex of the shaped FLAME from the *predicted* neutral point (§10.3 item 6); the cache's
   correspondence is found in the scan's own pose, which does not depend on the prediction.
+- ``flame_template``: the same pseudo-GT sum at the neutral canonical template's own vertices (C at
+  v_c(0) against each vertex's W, P, E), weight 1. Not in the reference, which reaches those
+  targets only through the scans' correspondences; on a CPU budget of a few thousand steps that
+  left the lower lip skinned to the head (jaw weight 0.2 instead of 0.9) and E with a relative
+  error above 1, so the mouth did not open. This term costs one pass of C over the template.
 - ``reg``: λ_reg = 1e-3 on mean(z_shape²), counted twice as in the reference (its reg_shape
   and reg_lbs are the same term).
 - ``deshape``: λ_disp = 10 on MSE(D(v_c(β), β), v_c(0)) over all canonical head-model vertices.
@@ -39,6 +44,7 @@ import torch.nn.functional as F
 
 from pipeline.model.flame import canonical_pose
 from pipeline.model.ganhead import GANHead
+from pipeline.model.networks import Bases
 from pipeline.training.dataset import Stage1Batch, Stage2Batch
 
 BONE_POINTS = 5
@@ -54,6 +60,7 @@ class Stage1Weights:
     flame_expression: float = 100.0
     flame_pose: float = 100.0
     flame_weights: float = 0.2
+    flame_template: float = 1.0
     reg: float = 1e-3
     reg_copies: int = 2
     deshape: float = 10.0
@@ -127,6 +134,17 @@ def pseudo_ground_truth(model: GANHead, vertex: torch.Tensor) -> tuple[torch.Ten
     return weights, pose_dirs, expr_dirs
 
 
+def _bases_error(
+    bases: Bases, gt_weights: torch.Tensor, gt_pose: torch.Tensor, gt_expr: torch.Tensor, weights: Stage1Weights
+) -> torch.Tensor:
+    """Per point ``100 ΣSE(E) + 100 ΣSE(P) + 0.2 ΣSE(W)`` (the reference's FlameLoss sum), shape (...,)."""
+    return (
+        weights.flame_expression * (bases.expr_dirs - gt_expr).pow(2).sum(dim=(-1, -2))
+        + weights.flame_pose * (bases.pose_dirs - gt_pose).pow(2).sum(dim=(-1, -2))
+        + weights.flame_weights * (bases.weights - gt_weights).pow(2).sum(dim=-1)
+    )
+
+
 def bone_points(joints: torch.Tensor, parents: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Points along the non-root bones: ``j_parent + t (j_child − j_parent)``.
 
@@ -181,7 +199,7 @@ def stage1_losses(
         exact_init_jacobian: start Broyden from the exact J⁻¹ (the reference's training mode).
 
     Returns:
-        `LossResult` with terms occupancy, flame, reg, deshape (+ bone_occ, bone_w).
+        `LossResult` with terms occupancy, flame, flame_template, reg, deshape (+ bone_occ, bone_w).
     """
     codes = model.codes(batch.index)
     volume = model.feature_volume(codes.z_shape)
@@ -201,17 +219,16 @@ def stage1_losses(
     keep = valid & batch.lbs_mask
     bases = model.deformer.bases(out.x_n.detach())
     gt_weights, gt_pose, gt_expr = pseudo_ground_truth(model, batch.lbs_vertex)
-    se = (
-        weights.flame_expression * (bases.expr_dirs - gt_expr).pow(2).sum(dim=(-1, -2))
-        + weights.flame_pose * (bases.pose_dirs - gt_pose).pow(2).sum(dim=(-1, -2))
-        + weights.flame_weights * (bases.weights - gt_weights).pow(2).sum(dim=-1)
-    )
-    terms["flame"] = _masked_mean(se, keep)
+    terms["flame"] = _masked_mean(_bases_error(bases, gt_weights, gt_pose, gt_expr, weights), keep)
     terms["reg"] = weights.reg_copies * codes.z_shape.pow(2).mean()
 
     with torch.no_grad():
         v_c, joints_c = _canonical_flame(model, batch.betas)
         v_0, joints_0 = _canonical_flame(model, torch.zeros_like(batch.betas[:1]))
+    if weights.flame_template > 0:
+        every = torch.arange(v_0.shape[1], device=v_0.device)
+        template_bases = model.deformer.bases(v_0[0])
+        terms["flame_template"] = _bases_error(template_bases, *pseudo_ground_truth(model, every), weights).mean()
     terms["deshape"] = F.mse_loss(model.neutral(v_c, batch.betas), v_0.expand_as(v_c))
 
     parents = model.deformer.flame.parents
@@ -225,6 +242,7 @@ def stage1_losses(
     lam = {
         "occupancy": weights.occupancy,
         "flame": weights.flame,
+        "flame_template": weights.flame_template,
         "reg": weights.reg,
         "deshape": weights.deshape,
         "bone_occ": weights.bone_occ,

@@ -27,11 +27,11 @@ mkdir -p "$WORK"
 IDENTITIES="${IDENTITIES:-20}"
 EXPRESSIONS="${EXPRESSIONS:-5}"
 POINTS="${POINTS:-30000}"
-STAGE1_STEPS="${STAGE1_STEPS:-1400}"
+STAGE1_STEPS="${STAGE1_STEPS:-1600}"
 STAGE2_STEPS="${STAGE2_STEPS:-1000}"
 SEED=42
 BATCH=4
-THREADS=1
+THREADS="${THREADS:-2}"
 
 # The ganhead commands, composed from their modules (identical to `ganhead ...` once registered). A file,
 # not stdin, because prepare's worker processes re-import the main module.

@@ -330,7 +330,7 @@ def train(
         frame = data_frame(data)
     else:
         frame = ModelFrame.for_head_model(head)
-    cache = TrainingCache(data, frame, config.sampling)
+    cache = TrainingCache(data, frame, config.sampling, face_vertices=head.face_mask)
     if cache.head_model_sha256 and cache.head_model_sha256 != digest:
         raise UserError(
             f"{Path(data) / 'index.json'}: prepared with head model {cache.head_model_sha256[:12]}…, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import pytest
@@ -12,7 +13,7 @@ from pipeline.model.broyden import broyden
 from pipeline.model.deformer import VAL_PAD, Deformer, ModelFrame, select_max_occupancy
 from pipeline.model.flame import CANONICAL_JAW
 from pipeline.model.networks import Bases
-from pipeline.model.presets import SMALL
+from pipeline.model.presets import SMALL, Preset
 from pipeline.testing.tiny_head import tiny_head_model
 
 
@@ -21,10 +22,12 @@ def device() -> torch.device:
     return torch.device(os.environ.get("GANHEAD_TEST_DEVICE", "cpu"))
 
 
-def _deformer(device: torch.device, dtype: torch.dtype = torch.float32, gain: float = 2.0, seed: int = 0) -> Deformer:
+def _deformer(
+    device: torch.device, dtype: torch.dtype = torch.float32, gain: float = 2.0, seed: int = 0, preset: Preset = SMALL
+) -> Deformer:
     """A small-preset deformer whose C varies in space (gain on every layer) with non-zero P, E."""
     torch.manual_seed(seed)
-    deformer = Deformer(tiny_head_model(), SMALL)
+    deformer = Deformer(tiny_head_model(), preset)
     with torch.no_grad():
         deformer.bases_net.head.weight.normal_(0.0, 0.01)
         deformer.bases_net.head.bias.normal_(0.0, 0.01)
@@ -178,7 +181,9 @@ def test_select_max_occupancy_picks_the_best_converged_candidate():
 
 def test_choose_roots_uses_occupancy_at_neutral_candidates(device):
     """Through the deformer: the kept candidate is the converged one of highest occupancy at D(x_c)."""
-    deformer = _deformer(device, gain=4.0)  # folds: several distinct roots per point
+    # folds, several distinct roots per point: a PE-free C with a gain of 4 on every layer makes them
+    preset = dataclasses.replace(SMALL, bases=dataclasses.replace(SMALL.bases, multires=0))
+    deformer = _deformer(device, gain=4.0, preset=preset)
     betas, expression, pose = _random_subject(deformer, 1, seed=10, pose_scale=0.5)
     subject = deformer.subject(betas, expression, pose)
     x_c = _random_points(deformer, 1, 60, seed=11)

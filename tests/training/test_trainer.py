@@ -152,3 +152,63 @@ def test_resume_refuses_changed_settings(toy_cache, head, tmp_path):
         train(toy_cache, tmp_path, cfg, tiny_preset(), resume=True, head_model=head, progress=False)
     with pytest.raises(UserError, match="stage-1 checkpoint not found"):
         train(toy_cache, tmp_path / "other", _config(2, 2), None, head_model=head, progress=False)
+
+
+def test_face_fraction_draws_that_share_of_points_from_the_face(toy_cache, head):
+    """With a face mask, 40 % of the near-surface and surface points come from the face region."""
+    import dataclasses
+
+    from pipeline.model.ganhead import GANHead
+
+    frame = GANHead(tiny_preset(), 2, head).frame
+    face = head.v_template[:, 2] > np.quantile(head.v_template[:, 2], 0.8)  # the front fifth stands in for a face
+    spec = dataclasses.replace(TINY_SAMPLING, face_fraction=0.4, face_gate_m=1.0)
+    focused = TrainingCache(toy_cache, frame, spec, face_vertices=face)
+    plain = TrainingCache(toy_cache, frame, spec)
+    near = TINY_SAMPLING.near
+
+    def face_share(cache: TrainingCache) -> float:
+        vertex = np.concatenate([cache.stage1_batch(s, 2, seed=1).lbs_vertex[:, :near].numpy() for s in range(5)])
+        return float(face[vertex].mean())
+
+    uniform_share = face_share(plain)
+    assert uniform_share < 0.3
+    assert face_share(focused) >= 0.4 + 0.6 * uniform_share - 0.05  # 40 % forced, the rest as before
+
+    def surface_share(cache: TrainingCache) -> float:
+        batch = cache.stage2_batch(0, 2, seed=1)
+        hits = 0
+        for b, row in enumerate(batch.index.tolist()):
+            scan = focused._scan(row, 2)
+            face_pts = {tuple(p) for p in scan["surface_points"][scan["surface_face"]].round(6).tolist()}
+            hits += sum(tuple(p) in face_pts for p in batch.points[b].numpy().round(6).tolist())
+        return hits / batch.points.shape[0] / batch.points.shape[1]
+
+    assert surface_share(focused) >= 0.4 and surface_share(focused) > surface_share(plain) + 0.1
+
+
+def test_template_bases_term_vanishes_when_c_reproduces_the_head_model(toy_cache, head):
+    """The flame_template term compares C with each template vertex's own W, P, E (and nothing else)."""
+    from torch import nn
+
+    from pipeline.model.ganhead import GANHead
+    from pipeline.model.networks import Bases
+    from pipeline.training.losses import _canonical_flame
+
+    model = GANHead(tiny_preset(), 2, head)
+    batch = TrainingCache(toy_cache, model.frame, TINY_SAMPLING).stage1_batch(0, 2, seed=1)
+    assert stage1_losses(model, batch).terms["flame_template"].item() > 1e-3  # an untrained C
+
+    with torch.no_grad():
+        v_0 = _canonical_flame(model, torch.zeros(1, 100))[0][0]
+    targets = pseudo_ground_truth(model, torch.arange(len(v_0)))
+
+    class Lookup(nn.Module):
+        def forward(self, x_n: torch.Tensor) -> Bases:
+            lead = x_n.shape[:-1]
+            idx = torch.cdist(x_n.reshape(-1, 3), v_0).argmin(dim=1)
+            w, p, e = (t[idx] for t in targets)
+            return Bases(w.reshape(*lead, 5), p.reshape(*lead, 36, 3), e.reshape(*lead, 3, 50))
+
+    model.deformer.bases_net = Lookup()
+    assert stage1_losses(model, batch).terms["flame_template"].item() < 1e-10
