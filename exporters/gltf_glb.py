@@ -9,13 +9,13 @@ chunk and writes the file atomically.
 from __future__ import annotations
 
 import json
-import os
 import struct
-import uuid
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pipeline.atomic import atomic_write_bytes
 
 GLB_MAGIC = 0x46546C67  # "glTF"
 CHUNK_JSON = 0x4E4F534A  # "JSON"
@@ -174,19 +174,7 @@ class GlbBuilder:
 
     def write(self, path: Path) -> Path:
         """Write the GLB to ``path`` atomically (temporary file in the same folder, then rename)."""
-        path = Path(path)
-        data = self.to_bytes()
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-        # os.open with 0o666 honours the umask (mkstemp would leave the file private, 0o600)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_write_bytes(path, self.to_bytes())
 
 
 def _bounds(array: np.ndarray) -> dict[str, list[float] | list[int]]:

@@ -7,13 +7,12 @@ colour space is declared by the consumer (USD ``sourceColorSpace``), not by the 
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 _FORMATS = {8: oiio.UINT8, 16: oiio.UINT16}
@@ -66,25 +65,18 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8) -> Path:
         fmt = _FORMATS[bit_depth]
         top = 255.0 if bit_depth == 8 else 65535.0
         buf = np.round(np.clip(data, 0.0, 1.0) * top).astype(np.uint8 if bit_depth == 8 else np.uint16)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.stem}.", suffix=dst.suffix, dir=dst.parent)
-    os.close(fd)
-    os.unlink(tmp)  # reserve a unique name; the writer creates the file with the usual permissions
-    try:
-        out = oiio.ImageOutput.create(tmp)
+    with atomic_path(dst, suffix=dst.suffix) as tmp:  # OpenImageIO picks the writer from the suffix
+        out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise UserError(f"{dst}: no image writer for {dst.suffix!r} ({oiio.geterror()})")
         spec = oiio.ImageSpec(width, height, channels, fmt)
         if dst.suffix.lower() == ".exr":
             spec.attribute("compression", "zip")
-        if not out.open(tmp, spec) or not out.write_image(buf):
+        if not out.open(str(tmp), spec) or not out.write_image(buf):
             err = out.geterror()
             out.close()
             raise OSError(f"{dst}: writing failed: {err}")
         out.close()
-        os.replace(tmp, dst)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return dst
 
 

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from pipeline.atomic import atomic_write_text
+
 BENCHES: dict[str, str] = {
     "flame": "pipeline.bench:bench_flame",
     "render": "pipeline.render.bench:bench_render",
@@ -123,7 +125,4 @@ def run_benches(names: list[str] | None = None, progress: Callable[[str], None] 
 def write_json(report: dict[str, Any], path: Path) -> Path:
     """Write the report atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, json.dumps(report, indent=2, sort_keys=True) + "\n")

@@ -19,9 +19,9 @@ from exporters.usd import metadata
 from exporters.usd.anim import bind_animation, write_skel_animation
 from exporters.usd.blendshape_split import source_of
 from exporters.usd.skel import BLENDSHAPE_SCALES_ATTR
-from exporters.usd.stage import unique_tmp
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import RigMaps
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 
@@ -151,8 +151,7 @@ def write_animation_file(asset_path: Path, out_path: Path, sequence: FlameSequen
     ref = rel if rel.startswith("..") else f"./{rel}"
 
     # Author in a file next to the output so the relative reference resolves while authoring.
-    tmp = unique_tmp(out_path.parent, out_path.stem, out_path.suffix)
-    try:
+    with atomic_path(out_path, suffix=out_path.suffix) as tmp:  # USD picks the file format from the suffix
         stage = Usd.Stage.CreateNew(str(tmp))
         UsdGeom.SetStageUpAxis(stage, rig.up_axis)
         UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.meters)
@@ -179,8 +178,4 @@ def write_animation_file(asset_path: Path, out_path: Path, sequence: FlameSequen
         if not stage.GetRootLayer().Save():
             raise OSError(f"{out_path}: saving the animation layer failed")
         del stage
-        os.replace(tmp, out_path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return out_path

@@ -15,7 +15,6 @@ Textures are written next to the layer as ``textures/<lod>_<role>.png`` and refe
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -32,6 +31,7 @@ from exporters.usd.material import bind_material, define_skin_material
 from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import AvatarAsset, LodMesh
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 FORMATS = ("usdc", "usda", "usdz")
@@ -231,14 +231,6 @@ def build_stage(
     return stage
 
 
-def unique_tmp(folder: Path, stem: str, suffix: str) -> Path:
-    """A fresh unused path ``folder/.<stem>.<random><suffix>`` for an atomic write."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=suffix, dir=folder)
-    os.close(fd)
-    os.unlink(tmp)
-    return Path(tmp)
-
-
 def save_stage(stage: Usd.Stage, path: Path, fmt: str) -> Path:
     """Export the root layer atomically (temporary name in the same folder, then rename).
 
@@ -250,15 +242,10 @@ def save_stage(stage: Usd.Stage, path: Path, fmt: str) -> Path:
     Returns:
         ``path``.
     """
-    tmp = unique_tmp(path.parent, path.stem, path.suffix)
     args = {"format": fmt} if path.suffix.lower() == ".usd" else {}
-    try:
+    with atomic_path(path, suffix=path.suffix) as tmp:  # USD picks the file format from the suffix
         if not stage.GetRootLayer().Export(str(tmp), args=args):
             raise OSError(f"{path}: USD export failed")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
@@ -280,14 +267,9 @@ def write_asset(
     try:
         stage = build_stage(asset, staging, blendshape_weights, animation, path.name)
         inner = save_stage(stage, staging / f"{path.stem}.usdc", "usdc")
-        tmp = unique_tmp(path.parent, path.stem, ".usdz")
-        try:
+        with atomic_path(path, suffix=".usdz") as tmp:
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(inner)), str(tmp)):
                 raise OSError(f"{path}: usdz packaging failed")
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return path

@@ -15,8 +15,6 @@ radians, axis-angle, FLAME joint order (root, neck, jaw, left eye, right eye).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 N_EXPRESSION = 50
@@ -217,12 +216,6 @@ def save_sequence_npz(sequence: FlameSequence, path: str | Path) -> Path:
     """Write ``pose``, ``expression`` and ``fps`` to an ``.npz`` (atomically)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".npz") as tmp:  # with .npz, np.savez adds no extension
         np.savez(tmp, pose=sequence.pose, expression=sequence.expression, fps=np.float64(sequence.fps))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import typer
 
+from pipeline.atomic import atomic_write_text
 from pipeline.config import SCHEMA_PATH, effective_yaml, load_config, schema_text
 
 app = typer.Typer(help="Check a config file or regenerate schemas/config.schema.json.", no_args_is_help=True)
@@ -26,7 +26,5 @@ def schema(
 ) -> None:
     """Regenerate the config JSON schema from pipeline/config.py (the only definition)."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(schema_text(), encoding="utf-8")
-    os.replace(tmp, out)
+    atomic_write_text(out, schema_text())
     typer.echo(f"wrote {out}")

@@ -19,12 +19,12 @@ fitted (the others are still written), 2 on bad usage or input.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import typer
 
+from pipeline.atomic import atomic_path, atomic_write_text
 from pipeline.cli._common import console
 from pipeline.errors import UserError, WorkFailed
 
@@ -47,9 +47,7 @@ def _load(checkpoint: Path | None, flame_model: Path | None) -> tuple[Any, Any, 
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _write_codes(path: Path, codes: Any, metadata: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
@@ -63,10 +61,8 @@ def _write_codes(path: Path, codes: Any, metadata: dict[str, Any], extra: dict[s
     }
     for name, value in (extra or {}).items():
         tensors[name] = torch.as_tensor(value, dtype=torch.float32).reshape(-1).contiguous()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save_file(tensors, str(tmp), metadata={"ganhead": json.dumps(metadata, sort_keys=True)})
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"ganhead": json.dumps(metadata, sort_keys=True)})
 
 
 JAW_OPEN = 0.35  # radians added to the canonical jaw for the sheet's second view

@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write_text
 from pipeline.model.head_model import HeadModel
 
 REPORT_NAME = "fit_report.json"
@@ -625,9 +626,7 @@ def fit_dataset(
         "to the fitted model surface; scan_mm: the same over every scan sample within 1 cm of the model's skin",
         "scans": [{k: v for k, v in asdict(r).items() if v not in (None, "")} for r in records],
     }
-    tmp = root / f".{REPORT_NAME}.tmp"
-    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, root / REPORT_NAME)
+    atomic_write_text(root / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
     return report
 
 

@@ -70,6 +70,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write_text
 from pipeline.data.scans import Scan, ScanEntry, ScanError, SkippedScan, is_safe_id, list_dataset, write_npz
 from pipeline.errors import UserError
 from pipeline.model.head_model import HeadModel, file_sha256
@@ -168,9 +169,7 @@ def content_key(entry: ScanEntry, settings: PrepareSettings, head_model_sha256: 
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _read_index(path: Path) -> dict[str, dict[str, Any]]:

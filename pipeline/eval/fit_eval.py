@@ -58,6 +58,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write_text
 from pipeline.data.scans import FlameParams, Scan, ScanEntry, ScanError
 from pipeline.geometry.metrics import (
     SUMMARY_KEYS,
@@ -586,14 +587,6 @@ def machine_facts() -> dict[str, Any]:
     }
 
 
-def write_text(path: Path, text: str) -> Path:
-    """Write UTF-8 text to a temporary name, then rename it (nothing half-written)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
-
-
 @dataclass
 class FitEvalReport:
     """Result of `evaluate_fits`.
@@ -687,8 +680,8 @@ def evaluate_fits(
             "scans_per_method": {m: sum(r["full"].get(m) is not None for r in records) for m in METHODS},
         },
     }
-    write_text(out / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
-    write_text(out / TABLE_NAME, markdown_table(doc))
+    atomic_write_text(out / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out / TABLE_NAME, markdown_table(doc))
     return FitEvalReport(out, doc, failed)
 
 

@@ -46,7 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.eval.fit_eval import TrainedModel, error_colors, machine_facts, write_text
+from pipeline.atomic import atomic_write_text
+from pipeline.eval.fit_eval import TrainedModel, error_colors, machine_facts
 from pipeline.geometry.metrics import ColoredMesh, compare_meshes
 from pipeline.model.head_model import HeadModel
 
@@ -504,8 +505,8 @@ def evaluate_generation(
         save_png(out / SHEET_NAME, samples_sheet(samples, pictures, settings, vmax))
         doc["files"] = {"sheet": SHEET_NAME}
     doc["seconds"] = round(time.perf_counter() - t0, 3)
-    write_text(out / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
-    write_text(out / TABLE_NAME, markdown_generate(doc))
+    atomic_write_text(out / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out / TABLE_NAME, markdown_generate(doc))
     return GenerateReport(out, doc, failed)
 
 

@@ -36,7 +36,6 @@ import gzip
 import hashlib
 import io
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -46,6 +45,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from pipeline.atomic import atomic_path
 
 ANNY_VERSION = "0.6.2"
 ANNY_WHEEL = f"anny-{ANNY_VERSION}-py3-none-any.whl"
@@ -881,8 +882,7 @@ def make_face_mask(
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write an ``np.load``-compatible npz with fixed zip timestamps, atomically (byte-identical for equal input)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name, arr in arrays.items():
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.asarray(arr, order="C"), allow_pickle=False)
@@ -890,7 +890,6 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, buf.getvalue(), compresslevel=9)
-    os.replace(tmp, path)
 
 
 def metadata(report: dict, wheel: Path, sha: str | None) -> dict:

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.atomic import atomic_write_bytes
 from pipeline.errors import WorkFailed
 from pipeline.model.flame import canonical_pose
 from pipeline.model.ganhead import GANHead, LatentCodes
@@ -175,15 +176,10 @@ def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, colors:
         faces: (F, 3) int triangles.
         colors: (V, 3) uint8 RGB.
     """
-    import os
-
     import trimesh
 
     path = Path(path)
     rgba = np.concatenate([colors.astype(np.uint8), np.full((len(colors), 1), 255, np.uint8)], axis=1)
     mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), vertex_colors=rgba, process=False)
     data = mesh.export(file_type="ply", encoding="binary")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, data)

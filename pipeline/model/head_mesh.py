@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 from pipeline.model.flame import FlameLayer
 from pipeline.model.head_model import HeadModel
@@ -64,8 +65,6 @@ def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, colors: np.n
     Args:
         vertices: (V, 3) float metres; faces: (F, 3) int; colors: (V, 3) float in [0, 1] or None.
     """
-    import os
-
     import trimesh
 
     suffix = path.suffix.lower()
@@ -77,7 +76,6 @@ def write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray, colors: np.n
             [np.round(colors * 255), np.full((len(colors), 1), 255)], axis=1
         ).astype(np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{suffix}")
-    mesh.export(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=suffix) as tmp:
+        mesh.export(tmp)  # trimesh picks the format from the suffix
     return path

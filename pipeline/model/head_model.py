@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 EMBEDDED_MODEL = Path(__file__).parent / "data" / "head_model.npz"
@@ -119,9 +120,8 @@ class HeadModel:
         if self.landmarks:
             arrays["landmark_names"] = np.array(list(self.landmarks))
             arrays["landmark_indices"] = np.array(list(self.landmarks.values()), dtype=np.int64)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".npz") as tmp:  # with .npz, np.savez adds no extension
+            np.savez_compressed(tmp, **arrays)
         return path
 
 

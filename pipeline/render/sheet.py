@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import functools
 import os
-import tempfile
 import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from pipeline.fileperm import make_shareable
+from pipeline.atomic import atomic_path
 
 #: Sheet background and text colours, sRGB uint8.
 SHEET_BACKGROUND = (32, 33, 36)
@@ -199,15 +198,6 @@ def save_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (3, 4))) or arr.size == 0:
         raise ValueError(f"save_png: expected shape (H, W), (H, W, 3) or (H, W, 4), got {arr.shape}")
     dest = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    make_shareable(fd)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            Image.fromarray(np.ascontiguousarray(arr)).save(fh, format="PNG")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-    finally:
-        if os.path.exists(tmp):  # only when writing or renaming failed
-            os.unlink(tmp)
+    with atomic_path(dest) as tmp:
+        Image.fromarray(np.ascontiguousarray(arr)).save(tmp, format="PNG")
     return dest

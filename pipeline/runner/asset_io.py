@@ -13,7 +13,6 @@ The same format stores the model-side artifacts between stages (codes, surface, 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.asset import AvatarAsset, BlendShape, LodMesh, RigMaps, Skeleton
+from pipeline.atomic import atomic_write_bytes
 
 FORMAT = 1
 JSON_NAME = "asset.json"
@@ -50,13 +50,6 @@ class _Blob:
         self.parts.append(data)
         self.size += len(data)
         return ref
-
-
-def _write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
 
 
 def _read_array(data: bytes, ref: dict[str, Any], where: Path, blob_name: str) -> np.ndarray:
@@ -103,9 +96,9 @@ def save_arrays(
     blob = _Blob()
     refs = {key: blob.add(np.asarray(arrays[key])) for key in sorted(arrays)}
     doc = {"format": FORMAT, "arrays": refs, "facts": dict(facts or {}), "blob_bytes": blob.size}
-    _write(folder / f"{name}.bin", b"".join(blob.parts))
+    atomic_write_bytes(folder / f"{name}.bin", b"".join(blob.parts))
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
-    _write(folder / f"{name}.json", text.encode())
+    atomic_write_bytes(folder / f"{name}.json", text.encode())
     return folder / f"{name}.json"
 
 
@@ -200,9 +193,9 @@ def save_asset(asset: AvatarAsset, folder: Path) -> Path:
         "metadata": asset.metadata,
         "blob_bytes": blob.size,
     }
-    _write(folder / BLOB_NAME, b"".join(blob.parts))
+    atomic_write_bytes(folder / BLOB_NAME, b"".join(blob.parts))
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
-    _write(folder / JSON_NAME, text.encode())
+    atomic_write_bytes(folder / JSON_NAME, text.encode())
     return folder / JSON_NAME
 
 

@@ -9,15 +9,13 @@ of the asset the files were made from.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from pipeline import __version__
-from pipeline.fileperm import make_shareable
+from pipeline.atomic import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
 FORMAT = 1
@@ -113,18 +111,7 @@ def write_manifest(out: Path, manifest: Mapping[str, Any]) -> Path:
     """Write ``OUT/manifest.json`` atomically (temporary file in ``OUT``, fsync, rename)."""
     path = Path(out) / MANIFEST_NAME
     text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{MANIFEST_NAME}.", suffix=".tmp", dir=path.parent)
-    make_shareable(fd)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return atomic_write_text(path, text)
 
 
 def read_manifest(out: Path) -> dict[str, Any] | None:

@@ -3,8 +3,8 @@
 Each file is copied to a temporary name in its destination folder and renamed over the final
 name, so a reader (or a run killed mid-copy) never sees a half-written file; a file already
 there with the right content is left alone. Files in ``OUT/<id>/`` that the avatar no longer has
-are removed. Temporary names start with a dot and end in ``.partial``/``.tmp``; `sweep_partials`
-deletes those a killed run left behind.
+are removed. Temporary names (`pipeline.atomic`) start with a dot and end in ``.tmp`` (``.partial``
+from older versions); `sweep_partials` deletes those a killed run left behind.
 """
 
 from __future__ import annotations
@@ -12,31 +12,22 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
-from pipeline.fileperm import make_shareable
+from pipeline.atomic import atomic_path
 from pipeline.runner.cache import file_sha256
 from pipeline.runner.stage import Artifact
 
-PARTIAL_SUFFIX = ".partial"
-# temporary names written into OUT by this package (copies, the manifest) and by save_png (contact sheet)
+# temporary names written into OUT by pipeline.atomic (copies, the manifest, the contact sheet); .partial: older copies
 _TEMP_NAME = re.compile(r"^\..+\.(partial|tmp)$")
 
 
 def copy_atomic(src: Path, dst: Path) -> None:
     """Copy ``src`` to ``dst`` through a temporary file in ``dst``'s folder."""
     dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=PARTIAL_SUFFIX, dir=dst.parent)
-    make_shareable(fd)
-    try:
-        with os.fdopen(fd, "wb") as out, open(src, "rb") as inp:
-            shutil.copyfileobj(inp, out, 1 << 20)
-        os.replace(tmp, dst)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(dst) as tmp:
+        shutil.copyfile(src, tmp)
 
 
 def publish(folder: Path, artifacts: Iterable[Artifact]) -> dict[str, str]:

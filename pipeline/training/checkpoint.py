@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 from pipeline.model.deformer import ModelFrame
 from pipeline.model.ganhead import GANHead
@@ -261,10 +261,8 @@ def _write(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -
     if path.suffix not in SAFETENSORS_SUFFIXES:
         raise UserError(f"{path}: checkpoints are written as .safetensors")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    save_file(tensors, str(tmp), metadata={"format": FORMAT, "ganhead": json.dumps(meta, sort_keys=True)})
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": FORMAT, "ganhead": json.dumps(meta, sort_keys=True)})
     return path
 
 

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from pipeline.atomic import atomic_path
 
 LEAD = ("step", "loss")
 NOT_PLOTTED = ("step", "seconds", "lr", "lbs_points")
@@ -32,13 +33,11 @@ def write_csv(path: str | Path, rows: Sequence[dict[str, float]]) -> Path:
     """Write ``rows`` atomically; missing values are empty cells."""
     path = Path(path)
     cols = columns_of(rows)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.DictWriter(fh, fieldnames=cols, restval="")
         writer.writeheader()
         for row in rows:
             writer.writerow({k: (int(v) if k == "step" else f"{v:.8g}") for k, v in row.items()})
-    os.replace(tmp, path)
     return path
 
 
@@ -98,9 +97,8 @@ def plot_curves(path: str | Path, rows: Sequence[dict[str, float]], title: str =
         y0 = top + (i // columns) * panel_h
         pts = [(float(r["step"]), float(r[key])) for r in rows if key in r and math.isfinite(float(r[key]))]
         _panel(draw, font, (x0, y0, panel_w, panel_h), key, pts)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
-    image.save(tmp, format="PNG")
-    os.replace(tmp, path)
+    with atomic_path(path, suffix=".png") as tmp:
+        image.save(tmp, format="PNG")
     return path
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -38,6 +37,7 @@ from typing import Any
 
 import torch
 
+from pipeline.atomic import atomic_write_text
 from pipeline.errors import UserError
 from pipeline.model.deformer import ModelFrame
 from pipeline.model.ganhead import GANHead
@@ -185,9 +185,7 @@ def _check_resume_config(path: Path, saved: dict[str, Any], config: TrainConfig)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _stage1_model(preset: Preset, n_codes: int, head: HeadModel, seed: int, frame: ModelFrame) -> GANHead:

@@ -9,15 +9,13 @@ run, and warnings in ``<system-out>``. Both writers are atomic (temporary file +
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
+from pipeline.atomic import atomic_write_text
 from pipeline.errors import UserError
-from pipeline.fileperm import make_shareable
 from pipeline.validation.issue import Severity
 from pipeline.validation.runner import AssetReport, Report, RuleResult
 
@@ -30,17 +28,7 @@ def _write_atomic(path: Path, text: str, what: str) -> Path:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise UserError(f"{what} {path}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    make_shareable(fd)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write_text(path, text)
 
 
 def _rule_dict(result: RuleResult) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.atomic import atomic_write_text
 from pipeline.data.synth.params import HAIR_FAMILIES, sample_scan_params
 from pipeline.data.synth.scan import DEFAULT_RESOLUTION, FORMATS, build_scan, write_scan
 from pipeline.model.head_model import HeadModel
@@ -169,12 +170,6 @@ def make_scan(task: tuple[int, int, SynthSettings, str], model: HeadModel | None
     return record
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8", newline="")
-    os.replace(tmp, path)
-
-
 def index_csv_text(records: Sequence[ScanRecord]) -> str:
     """The ``index.csv`` of the successful scans (``id,identity,expression,hair_family``)."""
     buf = io.StringIO()
@@ -245,7 +240,7 @@ def synth_dataset(
         if bar is not None:
             bar.stop()
     records.sort(key=lambda r: (r.identity, r.facts.get("expression_index", 0)))
-    _atomic_text(out / INDEX_NAME, index_csv_text(records))
+    atomic_write_text(out / INDEX_NAME, index_csv_text(records))
     manifest = {
         "generator": "ganhead data synth",
         "settings": {
@@ -260,7 +255,7 @@ def synth_dataset(
         "frame": "metres, Y up, face towards +Z, subject's left +X, origin at the root joint; scale 1, transl 0",
         "scans": [dict(r.facts, error=r.error) if r.error else r.facts for r in records],
     }
-    _atomic_text(out / MANIFEST_NAME, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    atomic_write_text(out / MANIFEST_NAME, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return SynthReport(out=out, records=records, seconds=time.perf_counter() - t0)
 
 

@@ -13,7 +13,6 @@ renamed, with fixed bytes for equal input (no timestamps), so a dataset is byte-
 from __future__ import annotations
 
 import io
-import os
 import time
 import zipfile
 from contextlib import contextmanager
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 from skimage import measure
 
+from pipeline.atomic import atomic_write_bytes
 from pipeline.data.synth.hair import HairSDF, hair_bounds, head_anchors
 from pipeline.data.synth.params import ScanParams
 from pipeline.data.synth.sdf import (
@@ -327,12 +327,6 @@ def build_scan(model: HeadModel, params: ScanParams, resolution: int = DEFAULT_R
 # ------------------------------------------------------------------------------------------ files
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def ply_bytes(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None) -> bytes:
     """A binary little-endian PLY: float32 x y z (+ uchar red green blue), uchar-counted int32 faces."""
     n_v, n_f = len(vertices), len(faces)
@@ -426,7 +420,7 @@ def write_scan(
     written = []
     if fmt == "ply":
         path = folder / f"{sid}.ply"
-        _atomic_write(path, ply_bytes(scan.vertices, scan.faces, scan.colors))
+        atomic_write_bytes(path, ply_bytes(scan.vertices, scan.faces, scan.colors))
         written.append(path)
     else:
         if colour_fn is None:
@@ -445,12 +439,12 @@ def write_scan(
 
         uvs, uv_faces, image = bake_texture(scan.vertices, scan.faces, colour_fn, size=texture_size)
         png, mtl, obj = folder / f"{sid}.png", folder / f"{sid}.mtl", folder / f"{sid}.obj"
-        _atomic_write(png, png_bytes(image))
+        atomic_write_bytes(png, png_bytes(image))
         mtl_text = f"newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {png.name}\n"
-        _atomic_write(mtl, mtl_text.encode("ascii"))
-        _atomic_write(obj, obj_text(scan.vertices, scan.faces, uvs, uv_faces, mtl.name).encode("ascii"))
+        atomic_write_bytes(mtl, mtl_text.encode("ascii"))
+        atomic_write_bytes(obj, obj_text(scan.vertices, scan.faces, uvs, uv_faces, mtl.name).encode("ascii"))
         written += [obj, mtl, png]
     npz = folder / f"{sid}_flame.npz"
-    _atomic_write(npz, npz_bytes(flame_arrays(scan.params)))
+    atomic_write_bytes(npz, npz_bytes(flame_arrays(scan.params)))
     written.append(npz)
     return written
