@@ -14,6 +14,8 @@ import typer
 from pipeline.cli._common import console
 from pipeline.errors import UserError
 
+REFINE_DIR = "stage1_bases"  # pipeline.training.bases_refine.REFINE_DIR, without importing torch here
+
 app = typer.Typer(add_completion=False)
 
 DEFAULT_STEPS = {1: 2000, 2: 1000}
@@ -68,7 +70,17 @@ def train(
         "cache's busts span +-0.9 of the generator's [-1, 1]^3).",
     ),
     init: Path | None = typer.Option(
-        None, "--init", help="Stage 2: stage-1 checkpoint (default RUN/stage1/last.safetensors)."
+        None,
+        "--init",
+        help="Stage 2: stage-1 checkpoint (default RUN/stage1_bases/last.safetensors if --refine-bases made one, "
+        "else RUN/stage1/last.safetensors).",
+    ),
+    refine_bases: int = typer.Option(
+        0,
+        "--refine-bases",
+        min=0,
+        help="Stage 1: after the stage's steps, fine-tune C alone for this many steps on canonical-space FLAME "
+        "pseudo-GT (template, a shell around it, the bust volume) into RUN/stage1_bases/ (0 = skip).",
     ),
     flame_model: Path | None = typer.Option(
         None,
@@ -85,6 +97,10 @@ def train(
     set_threads(threads)
     if init is not None and stage != 2:
         raise UserError("--init: only stage 2 starts from another checkpoint")
+    if refine_bases and stage != 1:
+        raise UserError("--refine-bases: C is refined after stage 1; pass it with --stage 1")
+    if init is None and stage == 2 and (out / REFINE_DIR / "last.safetensors").is_file():
+        init = out / REFINE_DIR / "last.safetensors"
     config = TrainConfig(
         stage=stage,
         steps=DEFAULT_STEPS[stage] if steps is None else steps,
@@ -107,3 +123,16 @@ def train(
         highlight=False,
     )
     console.print(f"curves: {result.stage_dir / 'losses.png'}, {result.stage_dir / 'losses.csv'}", markup=False)
+    if refine_bases:
+        from pipeline.training.bases_refine import BasesRefineConfig
+        from pipeline.training.bases_refine import refine_bases as run_refine
+
+        refined = run_refine(
+            result.checkpoint, out / REFINE_DIR, BasesRefineConfig(steps=refine_bases, seed=seed), head_model=head
+        )
+        console.print(
+            f"bases refined: {refine_bases} steps in {refined.seconds:.0f} s, loss {refined.rows[0]['loss']:.4g} → "
+            f"{refined.rows[-1]['loss']:.4g} → {refined.checkpoint}",
+            markup=False,
+            highlight=False,
+        )

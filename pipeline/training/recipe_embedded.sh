@@ -5,14 +5,16 @@
 #
 # 1. synthetic dataset: 20 identities x 5 expressions (seed 0, 96 voxels per bust side)
 # 2. prepare: 30,000 near-surface + 30,000 uniform occupancy points and 30,000 surface samples per scan
-# 3. stage 1: small preset, 1400 steps x 4 scans (2000 + 250 points each), model frame fitted to the busts
-#    (--frame data: their shoulders are wider than the reference frame's [-1, 1]^3), Broyden from the LBS
-#    estimate of the inverse Jacobian with at most 15 steps, 1 torch thread
-# 4. stage 2: 1000 steps x 4 scans (2000 surface points each)
+# 3. stage 1: small preset, 3000 steps x 4 scans (2000 + 250 points each, 40 % of the near-surface ones on
+#    the face), model frame fitted to the busts (--frame data: their shoulders are wider than the reference
+#    frame's [-1, 1]^3), Broyden from the LBS estimate of the inverse Jacobian with at most 15 steps, 2 torch
+#    threads; then C alone is refined for 1000 steps on canonical-space pseudo-GT (--refine-bases,
+#    pipeline/training/bases_refine.py) into WORK/run/stage1_bases/
+# 4. stage 2: 1000 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
 # 5. export the inference checkpoint (no optimiser state) to WORK/ganhead_small.safetensors, and sample a
 #    contact sheet (canonical and jaw-open views) to WORK/samples_sheet.png
 #
-# Sized for ~90 minutes on 2 shared CPU cores. Re-running continues where it stopped: the dataset and
+# Sized for ~90 minutes on 2 CPU cores. Re-running continues where it stopped: the dataset and
 # cache are reused, and a stage with a checkpoint is resumed (exactly, see pipeline/training/trainer.py).
 # Progress: tail -f the log; WORK/run/stage<k>/losses.png; WORK/DONE appears at the end.
 set -euo pipefail
@@ -29,6 +31,7 @@ EXPRESSIONS="${EXPRESSIONS:-5}"
 POINTS="${POINTS:-30000}"
 STAGE1_STEPS="${STAGE1_STEPS:-3000}"
 STAGE2_STEPS="${STAGE2_STEPS:-1000}"
+REFINE_STEPS="${REFINE_STEPS:-1000}"
 SEED=42
 BATCH=4
 THREADS="${THREADS:-2}"
@@ -76,11 +79,12 @@ ganhead data prepare "$WORK/data" --out "$WORK/cache" --points "$POINTS" --worke
   || stamp "prepare: some scans were skipped (see $WORK/cache/report.json); training on the others"
 
 resume_flag() { [ -f "$WORK/run/stage$1/last.safetensors" ] && echo "--resume" || true; }
+refine_flag() { [ -f "$WORK/run/stage1_bases/last.safetensors" ] || echo "--refine-bases $REFINE_STEPS"; }
 
-stamp "stage 1: $STAGE1_STEPS steps"
+stamp "stage 1: $STAGE1_STEPS steps, then $REFINE_STEPS steps of C refinement"
 ganhead train --data "$WORK/cache" --stage 1 --preset small --out "$WORK/run" --steps "$STAGE1_STEPS" \
   --seed "$SEED" --batch-size "$BATCH" --frame data --lbs-jacobian --broyden-steps 15 \
-  --checkpoint-every 50 --threads "$THREADS" $(resume_flag 1)
+  --checkpoint-every 50 --threads "$THREADS" $(resume_flag 1) $(refine_flag)
 
 stamp "stage 2: $STAGE2_STEPS steps"
 ganhead train --data "$WORK/cache" --stage 2 --preset small --out "$WORK/run" --steps "$STAGE2_STEPS" \
@@ -102,6 +106,7 @@ stamp "sample sheet"
 ganhead sample --count 8 --seed 0 --checkpoint "$WORK/ganhead_small.safetensors" --out "$WORK/samples" \
   --sheet "$WORK/samples_sheet.png" --resolution 80 --threads "$THREADS"
 cp "$WORK/run/stage1/losses.png" "$WORK/losses_stage1.png"
+cp "$WORK/run/stage1_bases/losses.png" "$WORK/losses_bases.png"
 cp "$WORK/run/stage2/losses.png" "$WORK/losses_stage2.png"
 stamp "done"
 touch "$WORK/DONE"

@@ -83,9 +83,15 @@ def test_train_sample_fit_commands_end_to_end(tmp_path):
     for stage, steps in ((1, "2"), (2, "1")):
         args = ["train", "--data", str(cache), "--stage", str(stage), "--out", str(run), "--steps", steps]
         args += ["--batch-size", "1", "--broyden-steps", "4", "--lbs-jacobian", *common]
+        if stage == 1:
+            args += ["--refine-bases", "3"]
         result = runner.invoke(app, args)
         assert result.exit_code == 0, (result.output, result.exception)
         assert (run / f"stage{stage}" / "losses.png").is_file()
+    # stage 2 started from the refined bases by default
+    assert (run / "stage1_bases" / "losses.csv").is_file()
+    stage2_config = json.loads((run / "stage2" / "config.json").read_text())
+    assert stage2_config["provenance"]["init"] == str(run / "stage1_bases" / "last.safetensors")
     checkpoint = str(run / "stage2" / "last.safetensors")
 
     out = tmp_path / "samples"
