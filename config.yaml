@@ -10,13 +10,13 @@ model:
   head_model: null  # null: $FLAME_MODEL_PATH, then the embedded MakeHuman-based head
   checkpoint: null  # null: the embedded GANHead checkpoint
 source:
-  # For now `head`: the crowd is the embedded head model with a random identity (β) and skin tone
-  # per avatar. `sample` builds GANHead avatars from the embedded checkpoint (sample → extract →
-  # lod → unwrap → bake → rig); that checkpoint is still undertrained (blurred faces), so it is
-  # not the default yet. `fit` fits GANHead to the scans listed under source.scans.
-  # In head mode lod0 is the head model's own mesh (8,792 triangles), each smaller lod.faces budget
-  # adds a LOD, and bake.texture_sizes[0] sizes the lod0/lod1 textures (halved after); extract is unused.
-  mode: head        # sample | fit | head
+  # `sample`: GANHead avatars from the embedded checkpoint (sample → extract → lod → unwrap → bake →
+  # rig), each with its own shape, hair and colour codes drawn with a per-avatar seed.
+  # `fit` fits GANHead to the scans listed under source.scans. `head` makes the crowd from the
+  # embedded FLAME-layout head model alone (a random identity β and skin tone per avatar, no hair);
+  # there lod0 is the head model's own mesh (8,792 triangles), each smaller lod.faces budget adds a
+  # LOD, bake.texture_sizes[0] sizes the lod0/lod1 textures (halved after) and extract is unused.
+  mode: sample      # sample | fit | head
   truncation: 0.7
 extract:
   resolution: 256

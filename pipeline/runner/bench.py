@@ -49,8 +49,8 @@ def machine_speedup(processes: int = 2) -> float:
 
 
 def bench_config(count: int, overrides: dict[str, Any] | None = None) -> Config:
-    """The benchmarked job: the default settings in ``head`` mode, ``count`` avatars."""
-    data: dict[str, Any] = {"batch": {"count": count}, "source": {"mode": "head"}}
+    """The benchmarked job: the default settings (``sample`` mode on the embedded checkpoint), ``count`` avatars."""
+    data: dict[str, Any] = {"batch": {"count": count}}
     for key, value in (overrides or {}).items():
         data[key] = {**data.get(key, {}), **value}
     return config_from_dict(data, "bench")
@@ -79,6 +79,7 @@ def bench_run(
     config = bench_config(count, overrides)
     report: dict[str, Any] = {
         "avatars": count,
+        "mode": config.source.mode,
         "lod_faces": list(config.lod.faces),
         "texture_size": config.bake.texture_sizes[0],
         "preview": config.preview.size,

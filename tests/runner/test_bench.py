@@ -8,9 +8,10 @@ from .conftest import TINY
 
 
 def test_bench_run_reports_throughput_and_stage_times():
-    overrides = {k: TINY[k] for k in ("lod", "bake", "preview")}
+    overrides = {k: TINY[k] for k in ("lod", "bake", "preview", "source")}  # head mode: fast
     report = bench_run(count=1, workers=(1,), overrides=overrides)
-    assert report["avatars"] == 1 and report["lod_faces"] == [2000, 500] and report["texture_size"] == 128
+    assert report["mode"] == "head" and report["avatars"] == 1
+    assert report["lod_faces"] == [2000, 500] and report["texture_size"] == 128
     assert report["avatars_per_min_1w"] > 0 and report["seconds_1w"] > 0
     for stage in ("head", "export", "validate", "preview"):
         assert report[f"stage_{stage}_s"] > 0
