@@ -421,6 +421,7 @@ def select_parts(
     centre: np.ndarray | None = None,
     min_part_fraction: float = 0.005,
     anchors: Mapping[str, np.ndarray] | None = None,
+    drop_unanchored: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     """Keep the head component and the components large enough to be parts (the eyes).
 
@@ -435,6 +436,9 @@ def select_parts(
         anchors: part name → (3,) model-frame point (e.g. ``left_eye`` → the eye joint); each kept
             extra component takes the nearest unused anchor within twice its radius, else
             ``part_<k>``.
+        drop_unanchored: keep an extra component only when an anchor lies within its own radius
+            (an eyeball around its eye joint); the rest, such as blobs a model leaves in empty
+            space, are dropped instead of becoming ``part_<k>``.
 
     Returns:
         (F_kept,) int64 indices of the kept faces (in input order), (F_kept,) int32 part id per
@@ -476,9 +480,11 @@ def select_parts(
             d = float(np.linalg.norm(np.asarray(point, dtype=np.float64) - centroids[c]))
             if d < best_d:
                 best, best_d = name, d
-        if best is not None and best_d <= 2.0 * radius:
+        if best is not None and best_d <= (1.0 if drop_unanchored else 2.0) * radius:
             names.append(best)
             del free[best]
+        elif drop_unanchored:
+            continue
         else:
             names.append(f"part_{len(names)}")
         comp_part[c] = len(names) - 1

@@ -4,8 +4,10 @@ G's occupancy logit is evaluated on a dense grid over a box of the model frame (
 [−1, 1]³, the feature volume's extent) at a modest resolution (64–96³), in chunks without
 autograd; ``skimage.measure.marching_cubes`` extracts the 0 level (G is positive inside); every
 vertex gets T's colour, queried with N's feature and the canonical pose (jaw 0.2 rad, ψ = 0).
-The full coarse-to-fine (MISE) extractor with component cleanup is a later stage; this one keeps
-every component (the eyeballs are separate ones); a surface cut by the box is closed on its faces.
+The full coarse-to-fine (MISE) extractor is `pipeline.geometry.extract`; this one shares its
+component rule (`select_parts`): the head component, plus the components around an eye joint (the
+eyeballs); blobs a model leaves in empty space are dropped (``parts="all"`` keeps every
+component). A surface cut by the box is closed on its faces.
 
 Frames: with ``betas`` None the mesh lives in the **neutral** space (β = 0, where G is defined),
 the natural frame of a sampled avatar; with ``betas`` it lives in the subject's
@@ -18,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -75,6 +78,7 @@ def extract_quick(
     resolution: int = DEFAULT_RESOLUTION,
     bounds: tuple[float, float] = (-1.0, 1.0),
     chunk: int = DEFAULT_CHUNK,
+    parts: Literal["head", "all"] = "head",
 ) -> QuickMesh:
     """Extract the canonical mesh of one avatar with vertex colours.
 
@@ -85,6 +89,7 @@ def extract_quick(
         resolution: grid samples per axis (64–96 is a quick preview).
         bounds: (lo, hi) of the cubic box, model units.
         chunk: points per network call.
+        parts: ``"head"`` keeps the head component and the eyeballs, ``"all"`` every component.
 
     Returns:
         `QuickMesh` in model units.
@@ -119,6 +124,8 @@ def extract_quick(
     padded = np.pad(values, 1, mode="constant", constant_values=min(-1.0, float(values.min())))
     verts, faces, normals, _ = marching_cubes(padded, level=0.0, spacing=(step, step, step))
     verts = np.clip(verts - step + lo, lo, hi).astype(np.float32)
+    if parts == "head":
+        verts, faces, normals = _head_parts(model, verts, faces, normals, betas)
     colors = vertex_colors(model, codes, torch.from_numpy(verts), betas, chunk)
     return QuickMesh(
         vertices=verts,
@@ -128,6 +135,28 @@ def extract_quick(
         resolution=resolution,
         evaluations=int(grid.shape[0]),
     )
+
+
+def _head_parts(
+    model: GANHead, verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, betas: torch.Tensor | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The head component and the eyeballs (components around the canonical eye joints), compacted."""
+    from pipeline.geometry.extract import select_parts
+
+    ref = model.deformer.flame.v_template
+    beta = torch.zeros(1, 100) if betas is None else betas.detach()
+    beta = beta.to(device=ref.device, dtype=ref.dtype)
+    joints = model.deformer.flame(beta, None, canonical_pose(1, ref.dtype).to(ref.device)).joints[0]
+    eyes = joints[3:5].cpu().numpy().astype(np.float64)  # FLAME joints: root, neck, jaw, left eye, right eye
+    # skimage's winding here gives closed shells a negative signed volume, the opposite of what
+    # select_parts counts as an outer shell, so it sees the faces reversed
+    anchors = {"left_eye": eyes[0], "right_eye": eyes[1]}
+    keep, _, _ = select_parts(verts, faces[:, ::-1], anchors=anchors, drop_unanchored=True)
+    kept = faces[keep]
+    used = np.zeros(len(verts), bool)
+    used[kept.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    return verts[used], remap[kept], normals[used]
 
 
 @torch.no_grad()

@@ -111,3 +111,18 @@ def test_bad_occupancy_output_is_an_error():
         extract_surface(lambda p: np.full(len(p), np.nan, np.float32), cube_grid(16), start=8)
     with pytest.raises(ValueError, match="values for"):
         extract_surface(lambda p: np.zeros(3, np.float32), cube_grid(16), start=8)
+
+
+def test_drop_unanchored_removes_a_large_blob_in_empty_space_but_keeps_the_eyes():
+    from pipeline.geometry.extract import select_parts
+
+    def with_big_blob(points: np.ndarray) -> np.ndarray:  # a blob beside the head, large enough to be a part
+        p = np.asarray(points, dtype=np.float64)
+        blob = (0.12 - np.linalg.norm(p - [0.62, -0.3, 0.0], axis=1)) * 20.0
+        return np.maximum(head_and_eyes(points), blob.astype(np.float32))
+
+    anchors = {"left_eye": np.array([0.25, 0.2, 0.62]), "right_eye": np.array([-0.25, 0.2, 0.62])}
+    loose = extract_surface(with_big_blob, cube_grid(64, 0.8), start=16, anchors=anchors)
+    assert len(loose.part_names) == 4 and any(n.startswith("part_") for n in loose.part_names)  # kept by default
+    _, part, names = select_parts(loose.points, loose.faces, anchors=anchors, drop_unanchored=True)
+    assert sorted(names) == ["left_eye", "right_eye", "skin"] and set(part.tolist()) == {0, 1, 2}
