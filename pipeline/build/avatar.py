@@ -191,6 +191,7 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
         dilation=settings.dilation,
         min_part_fraction=settings.min_part_fraction,
         anchors=fields.anchors,
+        drop_unanchored=bool(fields.anchors),  # blobs in empty space are not parts; eyeballs are
         chunk=settings.chunk,
     )
 

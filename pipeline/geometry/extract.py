@@ -517,19 +517,27 @@ def surface_from_grid(
     centre: np.ndarray | None = None,
     min_part_fraction: float = 0.005,
     anchors: Mapping[str, np.ndarray] | None = None,
+    drop_unanchored: bool = False,
 ) -> Surface:
     """Marching cubes on a completed lattice, then the head component and its parts.
 
     Args:
         occ: the evaluated lattice (`mise_occupancy` or `dense_occupancy`).
         level: the iso-level.
-        centre, min_part_fraction, anchors: see `select_parts`.
+        centre, min_part_fraction, anchors, drop_unanchored: see `select_parts`.
 
     Returns:
         The `Surface` (empty arrays when nothing is inside).
     """
     points, faces = marching_cubes(occ.values, occ.grid, level)
-    keep, part, names = select_parts(points, faces, centre=centre, min_part_fraction=min_part_fraction, anchors=anchors)
+    keep, part, names = select_parts(
+        points,
+        faces,
+        centre=centre,
+        min_part_fraction=min_part_fraction,
+        anchors=anchors,
+        drop_unanchored=drop_unanchored,
+    )
     if keep.size == 0:
         return Surface(points[:0], faces[:0], part, names, False, occ.n_evaluations, occ.grid.n_points, occ.grid)
     pts, fcs = compact(points, faces[keep])
@@ -557,6 +565,7 @@ def extract_surface(
     centre: np.ndarray | None = None,
     min_part_fraction: float = 0.005,
     anchors: Mapping[str, np.ndarray] | None = None,
+    drop_unanchored: bool = False,
     chunk: int = DEFAULT_CHUNK,
 ) -> Surface:
     """Extract the canonical surface of an occupancy field.
@@ -572,6 +581,7 @@ def extract_surface(
         centre: (3,) model-frame point the head component is closest to; None = the origin.
         min_part_fraction: extra components kept when their area ≥ this × the head's.
         anchors: part name → (3,) model-frame point naming the extra components.
+        drop_unanchored: keep only the extra components around an anchor (see `select_parts`).
         chunk: points per occupancy call.
 
     Returns:
@@ -581,4 +591,11 @@ def extract_surface(
         occ = dense_occupancy(occupancy, grid, chunk)
     else:
         occ = mise_occupancy(occupancy, grid, start, level=level, near=near, dilation=dilation, chunk=chunk)
-    return surface_from_grid(occ, level=level, centre=centre, min_part_fraction=min_part_fraction, anchors=anchors)
+    return surface_from_grid(
+        occ,
+        level=level,
+        centre=centre,
+        min_part_fraction=min_part_fraction,
+        anchors=anchors,
+        drop_unanchored=drop_unanchored,
+    )
