@@ -10,7 +10,7 @@
 #    frame's [-1, 1]^3), Broyden from the LBS estimate of the inverse Jacobian with at most 15 steps, 2 torch
 #    threads; then C alone is refined for 1000 steps on canonical-space pseudo-GT (--refine-bases,
 #    pipeline/training/bases_refine.py) into WORK/run/stage1_bases/
-# 4. stage 2: 1000 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
+# 4. stage 2: 2500 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
 # 5. export the inference checkpoint (no optimiser state) to WORK/ganhead_small.safetensors, and sample a
 #    contact sheet (canonical and jaw-open views) to WORK/samples_sheet.png
 #
@@ -30,7 +30,7 @@ IDENTITIES="${IDENTITIES:-20}"
 EXPRESSIONS="${EXPRESSIONS:-5}"
 POINTS="${POINTS:-30000}"
 STAGE1_STEPS="${STAGE1_STEPS:-3000}"
-STAGE2_STEPS="${STAGE2_STEPS:-1000}"
+STAGE2_STEPS="${STAGE2_STEPS:-2500}"
 REFINE_STEPS="${REFINE_STEPS:-1000}"
 SEED=42
 BATCH=4
