@@ -141,7 +141,7 @@ def _head_parts(
     model: GANHead, verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, betas: torch.Tensor | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The head component and the eyeballs (components around the canonical eye joints), compacted."""
-    from pipeline.geometry.extract import select_parts
+    from pipeline.geometry.extract import compact, select_parts
 
     ref = model.deformer.flame.v_template
     beta = torch.zeros(1, 100) if betas is None else betas.detach()
@@ -152,11 +152,9 @@ def _head_parts(
     # select_parts counts as an outer shell, so it sees the faces reversed
     anchors = {"left_eye": eyes[0], "right_eye": eyes[1]}
     keep, _, _ = select_parts(verts, faces[:, ::-1], anchors=anchors, drop_unanchored=True)
-    kept = faces[keep]
-    used = np.zeros(len(verts), bool)
-    used[kept.reshape(-1)] = True
-    remap = np.cumsum(used) - 1
-    return verts[used], remap[kept], normals[used]
+    # compact the normals together with the points: columns 0-2 positions, 3-5 normals
+    kept, kept_faces = compact(np.concatenate([verts, normals], axis=1), faces[keep])
+    return kept[:, :3], kept_faces.astype(np.int64), kept[:, 3:]
 
 
 @torch.no_grad()

@@ -33,7 +33,6 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -46,6 +45,7 @@ from pipeline.model.head_model import HeadModel, load_head_model
 from pipeline.training.checkpoint import head_model_digest, load_checkpoint, model_from_checkpoint, save_checkpoint
 from pipeline.training.curves import plot_curves, write_csv
 from pipeline.training.losses import Stage1Weights, _bases_error, _canonical_flame, pseudo_ground_truth
+from pipeline.training.trainer import set_trainable
 
 PSEUDO_GT_RADIUS_REFERENCE = 0.316  # GANHead's FlameLoss radius, reference units (FLAME ×6)
 REFINE_DIR = "stage1_bases"
@@ -155,11 +155,7 @@ def refine_bases(
         raise UserError(f"{init}: a stage-{ckpt.stage} checkpoint; the bases are refined after stage 1")
     head = head_model if head_model is not None else load_head_model()
     model = model_from_checkpoint(ckpt, head).train()
-    params = list(model.deformer.bases_net.parameters())
-    for param in model.parameters():
-        param.requires_grad_(False)
-    for param in params:
-        param.requires_grad_(True)
+    params = set_trainable(model, [n for n, _ in model.named_parameters() if n.startswith("deformer.bases_net.")])
     targets = CanonicalTargets(model, head)
     optimizer = torch.optim.Adam(params, lr=config.lr)
     generator = torch.Generator().manual_seed(config.seed)
@@ -197,9 +193,6 @@ def refine_bases(
     )
     write_csv(out / "losses.csv", rows)
     plot_curves(out / "losses.png", rows, title=f"GANHead C refinement on canonical pseudo-GT, {out}")
-    atomic_write_text(out / "config.json", json.dumps(_config_record(init, settings), indent=2) + "\n")
+    record = {"init": str(init), "bases_refine": settings}
+    atomic_write_text(out / "config.json", json.dumps(record, indent=2) + "\n")
     return RefineResult(checkpoint=path, rows=rows, seconds=time.perf_counter() - start)
-
-
-def _config_record(init: Path, settings: dict[str, Any]) -> dict[str, Any]:
-    return {"init": str(init), "bases_refine": settings}

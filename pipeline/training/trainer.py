@@ -162,7 +162,8 @@ def trainable_names(model: GANHead, stage: int) -> list[str]:
     return [n for n, _ in model.named_parameters() if n.startswith(prefixes)]
 
 
-def _set_trainable(model: GANHead, names: list[str]) -> list[torch.nn.Parameter]:
+def set_trainable(model: GANHead, names: list[str]) -> list[torch.nn.Parameter]:
+    """Freeze every parameter but ``names``; returns those, in ``named_parameters`` order."""
     wanted = set(names)
     params = []
     for name, param in model.named_parameters():
@@ -347,7 +348,7 @@ def train(
             )
     model = model.to(dev).train()
     names = trainable_names(model, stage)
-    params = _set_trainable(model, names)
+    params = set_trainable(model, names)
     optimizer = torch.optim.Adam(params, lr=config.learning_rate, betas=config.adam_betas)
     rows: list[dict[str, float]] = []
     start = 0
