@@ -23,6 +23,7 @@ import numpy as np
 JOINT_NAMES: tuple[str, ...] = ("root", "neck", "jaw", "left_eye", "right_eye")
 JOINT_PARENTS: tuple[int, ...] = (-1, 0, 1, 1, 1)
 INFLUENCES = 4
+AVATAR_PARTS = ("skin", "left_eye", "right_eye", "hair", "clothing")  # part label = index
 
 
 @dataclass

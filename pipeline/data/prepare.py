@@ -75,7 +75,10 @@ from pipeline.data.scans import Scan, ScanEntry, ScanError, SkippedScan, is_safe
 from pipeline.errors import UserError
 from pipeline.model.head_model import HeadModel, file_sha256
 
-PREPARE_VERSION = 1
+PREPARE_VERSION = 2
+UV_SIZE = 256  # texels of the per-scan unwrap into the head model's UV atlas
+UV_MAX_DISTANCE_M = 0.002  # a texel shows the scan where its surface is this close to the fitted head
+UNKNOWN_PART = 255
 INDEX_NAME = "index.json"
 REPORT_NAME = "report.json"
 NO_FLAME_REASON = "no FLAME parameters; run `ganhead data fit-flame` first"
@@ -266,6 +269,23 @@ class HeadFit:
         self.weights = np.asarray(model.weights, np.float32)
         self.posedirs = np.ascontiguousarray(np.transpose(model.posedirs, (0, 2, 1)), dtype=np.float32)
         self.expressions = np.ascontiguousarray(model.expression_dirs(50), dtype=np.float32)
+        self._texels: tuple[Any, np.ndarray, str] | None = None
+
+    def texels(self) -> tuple[Any, np.ndarray, str]:
+        """The face atlas (`pipeline.model.template_prior.face_atlas`) rasterised at `UV_SIZE`.
+
+        Returns:
+            (`TexelHits` with ``face`` indexing the charted faces, head-model index of each charted
+            face, the atlas digest).
+        """
+        if self._texels is None:
+            from pipeline.geometry.bake import texel_samples
+            from pipeline.model.template_prior import face_atlas
+
+            atlas = face_atlas(self.model, UV_SIZE)
+            charted = np.nonzero(atlas.uv_faces[:, 0] >= 0)[0]
+            self._texels = (texel_samples(atlas.uvs, atlas.uv_faces[charted], UV_SIZE), charted, atlas.digest)
+        return self._texels
 
     def posed_and_canonical(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
         """(V, 3) float64 vertices of the fit in the scan's pose and in the canonical pose (model frame)."""
@@ -284,6 +304,54 @@ class HeadFit:
             ).vertices[0]
             canonical = self.layer(betas, None, canonical_pose(1, torch.float64)).vertices[0]
         return posed.numpy(), canonical.numpy()
+
+
+def read_part_labels(scan: Scan) -> np.ndarray | None:
+    """(V,) uint8 part label per scan vertex from ``<id>_parts.npz`` beside the mesh, or None.
+
+    Labels index `pipeline.asset.AVATAR_PARTS`; a file whose names or length do not match is ignored.
+    """
+    from pipeline.asset import AVATAR_PARTS
+
+    path = scan.source.parent / f"{scan.id}_parts.npz"
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            labels, names = np.asarray(data["labels"]), tuple(str(x) for x in data["names"])
+    except (OSError, KeyError, ValueError):
+        return None
+    if names != AVATAR_PARTS or labels.shape != (len(scan.vertices),) or labels.dtype != np.uint8:
+        return None
+    return labels
+
+
+def unwrap_to_head_uv(scan: Scan, fit: HeadFit, posed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The scan's colour in the head model's UV atlas.
+
+    Each texel of the atlas is a point on the fitted head in the scan's pose (``posed``, (V, 3)
+    metres); where the scan's surface lies within `UV_MAX_DISTANCE_M` of it (skin and eyes, not
+    hair or clothing over them), the texel takes the scan's colour at its closest point.
+
+    Returns:
+        (R, R, 3) uint8 sRGB texture (row 0 at v = 1) and (R, R) bool validity.
+    """
+    from pipeline.geometry.bake import locate, surface_locator
+
+    texture = np.zeros((UV_SIZE, UV_SIZE, 3), np.uint8)
+    valid = np.zeros((UV_SIZE, UV_SIZE), bool)
+    texels, charted, _ = fit.texels()
+    faces = fit.model.faces.astype(np.int64)[charted]
+    points = np.einsum("nk,nkc->nc", texels.bary, posed[faces[texels.face]])
+    hits = locate(surface_locator(scan.vertices, scan.faces), points)
+    close = np.linalg.norm(hits.points - points, axis=1) < UV_MAX_DISTANCE_M
+    colours = sample_colors(scan, hits.face[close], hits.bary[close])
+    if colours is None:
+        return texture, valid
+    pixel = texels.pixel[close]
+    texture.reshape(-1, 3)[pixel] = np.round(np.clip(colours, 0, 1) * 255).astype(np.uint8)
+    valid.reshape(-1)[pixel] = True
+    return texture, valid
 
 
 def prepare_scan(scan: Scan, fit: HeadFit, settings: PrepareSettings) -> dict[str, np.ndarray]:
@@ -332,6 +400,17 @@ def prepare_scan(scan: Scan, fit: HeadFit, settings: PrepareSettings) -> dict[st
     assert colors is not None
     surface32 = surface.astype(np.float32)
 
+    labels = read_part_labels(scan)
+    if labels is not None:
+        _, nearest_vertex = cKDTree(v).query(occ_points[:n].astype(np.float64))
+        near_parts = labels[nearest_vertex]
+        corner = np.argmax(bary, axis=1)
+        surface_parts = labels[f[face_index, corner]]
+    else:
+        near_parts = np.full(n, UNKNOWN_PART, np.uint8)
+        surface_parts = np.full(len(surface), UNKNOWN_PART, np.uint8)
+    uv_texture, uv_valid = unwrap_to_head_uv(scan, fit, posed)
+
     tree = cKDTree(posed)
     near_d, near_i = tree.query(occ_points[:n].astype(np.float64))
     surf_d, surf_i = tree.query(surface32.astype(np.float64))
@@ -347,6 +426,11 @@ def prepare_scan(scan: Scan, fit: HeadFit, settings: PrepareSettings) -> dict[st
         "near_lbs_distance": near_d.astype(np.float32),
         "surface_lbs": np.searchsorted(used, surf_i).astype(np.int32),
         "surface_lbs_distance": surf_d.astype(np.float32),
+        "near_parts": near_parts.astype(np.uint8),
+        "surface_parts": surface_parts.astype(np.uint8),
+        "uv_texture": uv_texture,
+        "uv_valid": uv_valid,
+        "uv_atlas_sha256": np.asarray(fit.texels()[2]),
         "lbs_vertex": used.astype(np.int32),
         "lbs_weights": fit.weights[used],
         "lbs_posedirs": fit.posedirs[used],

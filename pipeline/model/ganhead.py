@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pipeline.model.deformer import VAL_PAD, Correspondence, Deformer, ModelFrame, Subject
+from pipeline.model.flame import canonical_pose
 from pipeline.model.generator import FeatureVolumeGenerator, sample_volume
 from pipeline.model.head_model import HeadModel, load_head_model
 from pipeline.model.networks import (
@@ -30,6 +31,9 @@ from pipeline.model.networks import (
     OccupancyNetwork,
 )
 from pipeline.model.presets import Preset, get_preset
+from pipeline.model.template_prior import TemplatePrior, face_atlas, template_surface
+
+UV_PROXIMITY_M = 0.003  # the UV colour path fades out over this distance from the template, metres
 
 
 @dataclass
@@ -127,6 +131,27 @@ class GANHead(nn.Module):
         self.z_color = nn.Embedding(n_codes, preset.dim_color)
         for table in (self.z_shape, self.z_detail, self.z_color):
             nn.init.zeros_(table.weight)
+        self.template_prior: TemplatePrior | None = None
+        if preset.template_prior or preset.uv_components:
+            with torch.no_grad():
+                flame = self.deformer.flame
+                zeros = torch.zeros(1, flame.n_shape, dtype=flame.v_template.dtype)
+                out = flame(zeros, None, canonical_pose(1, zeros.dtype))
+            surface = template_surface(head_model, out.vertices[0].numpy(), out.joints[0].numpy())
+            atlas = face_atlas(head_model, preset.uv_size) if preset.uv_components else None
+            self.template_prior = TemplatePrior(surface, self.frame.scale, atlas, preset.uv_components)
+        if preset.template_prior:
+            last = self.occupancy_net.mlp.layers[-1]
+            with torch.no_grad():  # the residual starts at 0: the model starts as the template
+                for name in ("g", "weight", "bias"):
+                    if isinstance(getattr(last, name, None), nn.Parameter):
+                        getattr(last, name).zero_()
+        self.part_net: nn.Module | None = None
+        if preset.part_classes:
+            width = max(16, self.occupancy_net.feature_dim // 2)
+            self.part_net = nn.Sequential(
+                nn.Linear(self.occupancy_net.feature_dim, width), nn.ReLU(), nn.Linear(width, preset.part_classes)
+            )
 
     @classmethod
     def from_preset(
@@ -217,7 +242,20 @@ class GANHead(nn.Module):
             volume: (B, C, D, H, W) from `feature_volume` (computed once per batch of subjects).
         """
         result = self.occupancy_net(x_n, sample_volume(volume, x_n))
-        return OccupancyOutput(logit=result.out[..., 0], feature=result.feature)
+        logit = result.out[..., 0]
+        if self.preset.template_prior and self.template_prior is not None:
+            logit = logit + self.template_prior.logit(x_n)
+        return OccupancyOutput(logit=logit, feature=result.feature)
+
+    def part_logits(self, shape_feature: torch.Tensor) -> torch.Tensor:
+        """(B, N, F_s) G feature → (B, N, part_classes) part logits (`pipeline.asset.AVATAR_PARTS`).
+
+        Raises:
+            ValueError: the preset has no part head.
+        """
+        if self.part_net is None:
+            raise ValueError(f"preset {self.preset.name!r} has no part head")
+        return self.part_net(shape_feature)
 
     def canonical_occupancy(self, x_c: torch.Tensor, betas: torch.Tensor, volume: torch.Tensor) -> OccupancyOutput:
         """G at canonical-with-β points (through D), e.g. for mesh extraction.
@@ -276,7 +314,28 @@ class GANHead(nn.Module):
             shape_feature: (B, N, F_s) G's feature.
             normal_feature: (B, N, F_n) N's feature.
         """
-        return self.color_net(x_n, _per_subject(z_color), _per_subject(thetas), shape_feature, normal_feature)
+        rgb = self.color_net(x_n, _per_subject(z_color), _per_subject(thetas), shape_feature, normal_feature)
+        if not self.preset.uv_components or self.template_prior is None:
+            return rgb
+        return self._blend_uv_colour(rgb, x_n, z_color, shape_feature)
+
+    def _blend_uv_colour(
+        self, rgb: torch.Tensor, x_n: torch.Tensor, z_color: torch.Tensor, shape_feature: torch.Tensor
+    ) -> torch.Tensor:
+        """T's colour blended with the UV texture model near the template's skin and eyes ([−1, 1] RGB)."""
+        prior = self.template_prior
+        assert prior is not None
+        k = self.preset.uv_components
+        coeffs = z_color[:, 0, :k] if z_color.dim() == 3 else z_color[:, :k]
+        uv, dist = prior.uv_lookup(x_n)
+        texture = prior.texture(coeffs)
+        uv_rgb = prior.sample_texture(texture, uv) * 2.0 - 1.0
+        coverage = prior.sample_texture(prior.uv_coverage[None].expand(x_n.shape[0], -1, -1, -1), uv)[..., 0]
+        alpha = torch.clamp((coverage - 0.2) / 0.3, 0.0, 1.0)
+        alpha = alpha * torch.exp(-((dist / (UV_PROXIMITY_M * self.frame.scale)) ** 2))
+        if self.part_net is not None:
+            alpha = alpha * torch.softmax(self.part_logits(shape_feature.detach()), dim=-1)[..., :3].sum(dim=-1)
+        return alpha[..., None] * uv_rgb + (1.0 - alpha[..., None]) * rgb
 
     # ------------------------------------------------------------------------------ queries
     def deformed_occupancy(

@@ -12,7 +12,7 @@ A preset is plain data: `pipeline.model.networks`, `pipeline.model.generator` an
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from pipeline.errors import UserError
 
@@ -153,6 +153,12 @@ class Preset:
         deshape: D's MLP (conditioned at l0 on β).
         soft_blend: W = softmax(soft_blend · logits).
         roots: Broyden settings.
+        template_prior: G predicts a residual over the head model's canonical template
+            (`pipeline.model.template_prior`); off in the paper's formulation.
+        part_classes: width of the part head on G's feature (`pipeline.asset.AVATAR_PARTS`), 0 = none.
+        uv_components: K, the leading columns of z_color that drive a linear texture model in the
+            template's UV atlas (face and eye colour); 0 = colour from T alone, as in the paper.
+        uv_size: that texture's width and height, texels.
     """
 
     name: str
@@ -167,6 +173,10 @@ class Preset:
     deshape: MLPSpec
     soft_blend: float = 20.0
     roots: RootFindingSpec = field(default_factory=RootFindingSpec)
+    template_prior: bool = False
+    part_classes: int = 0
+    uv_components: int = 0
+    uv_size: int = 256
 
     @property
     def feature_dim(self) -> int:
@@ -223,7 +233,22 @@ SMALL = Preset(
     deshape=MLPSpec(width=64, depth=4, activation="silu"),
 )
 
-PRESETS: dict[str, Preset] = {"paper": PAPER, "small": SMALL}
+# ``anchored``: ``small`` plus what the paper does not have, each measurable on its own (README ablation):
+# G as a residual over the head model's canonical template (sharp face geometry from step 0), a
+# part head on G's feature (skin, eyes, hair, clothing: the asset splits into meshes), and a
+# 16-component linear texture model in the template's UV atlas for face colour, driven by the
+# first 16 of 48 z_color columns (T keeps 32 of its own and colours hair, neck and clothing).
+ANCHORED = replace(
+    SMALL,
+    name="anchored",
+    dim_color=48,
+    occupancy=replace(SMALL.occupancy, geometric_init=False),
+    template_prior=True,
+    part_classes=5,
+    uv_components=16,
+)
+
+PRESETS: dict[str, Preset] = {"paper": PAPER, "small": SMALL, "anchored": ANCHORED}
 
 
 def get_preset(name: str) -> Preset:

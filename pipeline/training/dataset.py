@@ -44,6 +44,8 @@ LBS_MAX_DISTANCE_M = 0.316 / 6.0  # GANHead's FlameLoss radius (sqrt 0.1 in its 
 TAG_ORDER = 1
 TAG_POINTS = 2
 STAGE1_KEYS = ("occ_points", "occ_labels", "near_lbs", "near_lbs_distance", "lbs_vertex", "betas", "expression", "pose")
+OPTIONAL_KEYS = ("near_parts",)  # caches prepared before part labels (PREPARE_VERSION 1) lack them
+UNKNOWN_PART = 255
 STAGE2_KEYS = (
     "surface_points",
     "surface_normals",
@@ -102,6 +104,8 @@ class Stage1Batch:
         expression: (B, 50) float32 ψ.
         pose: (B, 15) float32 θ, axis-angle radians.
         bone_t: (B, 4, K) float32 positions along the 4 non-root bones, in [0, 1].
+        parts: (B, N) int64 part label of the nearest scan vertex (`pipeline.asset.AVATAR_PARTS`),
+            `UNKNOWN_PART` where the scan has no labels and for uniform points.
     """
 
     index: torch.Tensor
@@ -113,6 +117,7 @@ class Stage1Batch:
     expression: torch.Tensor
     pose: torch.Tensor
     bone_t: torch.Tensor
+    parts: torch.Tensor
 
     def to(self, device: torch.device | str) -> Stage1Batch:
         return Stage1Batch(**{k: v.to(device) for k, v in self.__dict__.items()})
@@ -167,8 +172,8 @@ def read_index(root: Path) -> dict[str, Any]:
     return data
 
 
-def load_prepared(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """The named arrays of one ``<id>.npz`` (no pickles).
+def load_prepared(path: Path, keys: tuple[str, ...], optional: bool = False) -> dict[str, np.ndarray]:
+    """The named arrays of one ``<id>.npz`` (no pickles); with ``optional``, missing keys are left out.
 
     Raises:
         UserError: unreadable file or a missing key.
@@ -176,9 +181,9 @@ def load_prepared(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as npz:
             missing = [k for k in keys if k not in npz.files]
-            if missing:
+            if missing and not optional:
                 raise UserError(f"{path}: missing key(s) {', '.join(missing)} (re-run `ganhead data prepare`)")
-            return {k: np.asarray(npz[k]) for k in keys}
+            return {k: np.asarray(npz[k]) for k in keys if k in npz.files}
     except UserError:
         raise
     except Exception as err:  # zipfile / ValueError from a truncated or pickled file
@@ -278,6 +283,8 @@ class TrainingCache:
             return self._resident[key]
         path = self._files[self.ids[row]]
         raw = load_prepared(path, STAGE1_KEYS if stage == 1 else STAGE2_KEYS)
+        if stage == 1:
+            raw.update(load_prepared(path, OPTIONAL_KEYS, optional=True))
         scan = self._convert(path, raw, stage)
         self._resident[key] = scan
         while len(self._resident) > self.max_resident:
@@ -302,6 +309,9 @@ class TrainingCache:
             out["near_vertex"] = vertex
             out["near_mask"] = raw["near_lbs_distance"] < self.sampling.lbs_max_distance_m
             out["near_face"] = self._face_points(path, vertex, raw["near_lbs_distance"])
+            parts = raw.get("near_parts")
+            known = parts is not None and parts.shape == (n,)
+            out["near_parts"] = parts.astype(np.int64) if known else np.full(n, UNKNOWN_PART, np.int64)
         else:
             points = raw["surface_points"]
             if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
@@ -353,7 +363,8 @@ class TrainingCache:
         rows = self.rows(1, step, batch_size, seed)
         rng = step_rng(seed, TAG_POINTS, 1, step)
         s = self.sampling
-        fields: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "labels", "vertex", "mask", *PARAM_KEYS)}
+        names = ("points", "labels", "vertex", "mask", "parts", *PARAM_KEYS)
+        fields: dict[str, list[np.ndarray]] = {k: [] for k in names}
         for row in rows:
             scan = self._scan(int(row), 1)
             n = len(scan["occ_points"]) // 2
@@ -364,6 +375,7 @@ class TrainingCache:
             fields["labels"].append(scan["occ_labels"][pick])
             fields["vertex"].append(np.concatenate([scan["near_vertex"][near], np.zeros(s.uniform, np.int64)]))
             fields["mask"].append(np.concatenate([scan["near_mask"][near], np.zeros(s.uniform, bool)]))
+            fields["parts"].append(np.concatenate([scan["near_parts"][near], np.full(s.uniform, UNKNOWN_PART)]))
             for k in PARAM_KEYS:
                 fields[k].append(scan[k])
         base = np.linspace(0.0, 1.0, s.bone_points)
@@ -379,6 +391,7 @@ class TrainingCache:
             expression=stack["expression"],
             pose=stack["pose"],
             bone_t=torch.from_numpy(bone_t.astype(np.float32)),
+            parts=stack["parts"],
         )
 
     def stage2_batch(self, step: int, batch_size: int, seed: int) -> Stage2Batch:

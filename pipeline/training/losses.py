@@ -66,6 +66,7 @@ class Stage1Weights:
     deshape: float = 10.0
     bone_occ: float = 1.0
     bone_w: float = 10.0
+    parts: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -215,6 +216,12 @@ def stage1_losses(
     valid = out.valid
     bce = F.binary_cross_entropy_with_logits(out.logit, batch.labels, reduction="none")
     terms: dict[str, torch.Tensor] = {"occupancy": _masked_mean(bce, valid)}
+    labelled = valid & (batch.parts < model.preset.part_classes)
+    if model.part_net is not None and weights.parts > 0:
+        logits = model.part_logits(out.feature)
+        target = batch.parts.clamp_max(logits.shape[-1] - 1).reshape(-1)
+        ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target, reduction="none").reshape(batch.parts.shape)
+        terms["parts"] = _masked_mean(ce, labelled)
 
     keep = valid & batch.lbs_mask
     bases = model.deformer.bases(out.x_n.detach())
@@ -247,6 +254,7 @@ def stage1_losses(
         "deshape": weights.deshape,
         "bone_occ": weights.bone_occ,
         "bone_w": weights.bone_w,
+        "parts": weights.parts,
     }
     total = sum(lam[k] * v for k, v in terms.items())
     with torch.no_grad():
@@ -257,6 +265,9 @@ def stage1_losses(
             "lbs_points": float(keep.sum()),
             "broyden_steps": float(out.correspondence.candidates.steps),
         }
+        if "parts" in terms:
+            hit = (model.part_logits(out.feature).argmax(dim=-1) == batch.parts) & labelled
+            metrics["part_accuracy"] = float(hit.sum() / labelled.sum().clamp_min(1))
     return LossResult(total=total, terms=terms, metrics=metrics)  # type: ignore[arg-type]
 
 

@@ -3,18 +3,20 @@
 #
 #   bash pipeline/training/recipe_embedded.sh [WORK]        (default WORK=/tmp/recipe_run)
 #
-# 1. synthetic dataset: 20 identities x 5 expressions (seed 0, 96 voxels per bust side)
+# 1. synthetic dataset: 24 identities x 4 expressions (seed 0, 112 voxels per bust side, OBJ with a 512²
+#    texture so the face colours stay sharp, part labels per vertex)
 # 2. prepare: 30,000 near-surface + 30,000 uniform occupancy points and 30,000 surface samples per scan
-# 3. stage 1: small preset, 3000 steps x 4 scans (2000 + 250 points each, 40 % of the near-surface ones on
+# 3. stage 1: anchored preset (G as a residual over the head model's template, a part head), 2500 steps x 4 scans (2000 + 250 points each, 40 % of the near-surface ones on
 #    the face), model frame fitted to the busts (--frame data: their shoulders are wider than the reference
 #    frame's [-1, 1]^3), Broyden from the LBS estimate of the inverse Jacobian with at most 15 steps, 2 torch
-#    threads; then C alone is refined for 1000 steps on canonical-space pseudo-GT (--refine-bases,
+#    threads; then C alone is refined for 800 steps on canonical-space pseudo-GT (--refine-bases,
 #    pipeline/training/bases_refine.py) into WORK/run/stage1_bases/
-# 4. stage 2: 2500 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
+# 4. stage 2: the face-texture model (masked PCA of the scans unwrapped into the face atlas) is fitted in
+#    closed form, then 2000 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
 # 5. export the inference checkpoint (no optimiser state) to WORK/ganhead_small.safetensors, and sample a
 #    contact sheet (canonical and jaw-open views) to WORK/samples_sheet.png
 #
-# Sized for ~90 minutes on 2 CPU cores. Re-running continues where it stopped: the dataset and
+# Sized for ~80 minutes on 2 CPU cores. Re-running continues where it stopped: the dataset and
 # cache are reused, and a stage with a checkpoint is resumed (exactly, see pipeline/training/trainer.py).
 # Progress: tail -f the log; WORK/run/stage<k>/losses.png; WORK/DONE appears at the end.
 set -euo pipefail
@@ -26,12 +28,13 @@ export PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}"
 mkdir -p "$WORK"
 
 # The recipe's values; the environment may override them only for a smoke test of this script.
-IDENTITIES="${IDENTITIES:-20}"
-EXPRESSIONS="${EXPRESSIONS:-5}"
+IDENTITIES="${IDENTITIES:-24}"
+EXPRESSIONS="${EXPRESSIONS:-4}"
 POINTS="${POINTS:-30000}"
-STAGE1_STEPS="${STAGE1_STEPS:-3000}"
-STAGE2_STEPS="${STAGE2_STEPS:-2500}"
-REFINE_STEPS="${REFINE_STEPS:-1000}"
+STAGE1_STEPS="${STAGE1_STEPS:-2500}"
+STAGE2_STEPS="${STAGE2_STEPS:-2000}"
+REFINE_STEPS="${REFINE_STEPS:-800}"
+PRESET="${PRESET:-anchored}"
 SEED=42
 BATCH=4
 THREADS="${THREADS:-2}"
@@ -71,8 +74,8 @@ stamp() { echo "[$(date -u +%H:%M:%S)] $*" | tee -a "$WORK/recipe_times.txt"; }
 stamp "recipe start: $REPO -> $WORK"
 if [ ! -f "$WORK/data/index.csv" ]; then
   stamp "synth $IDENTITIES identities x $EXPRESSIONS expressions"
-  ganhead data synth --identities "$IDENTITIES" --expressions "$EXPRESSIONS" --seed 0 --resolution 96 \
-    --workers 2 --out "$WORK/data" || stamp "synth: some scans failed (listed above); training on the others"
+  ganhead data synth --identities "$IDENTITIES" --expressions "$EXPRESSIONS" --seed 0 --resolution 112 \
+    --format obj --texture-size 512 --workers 2 --out "$WORK/data" || stamp "synth: some scans failed (listed above); training on the others"
 fi
 stamp "prepare"
 ganhead data prepare "$WORK/data" --out "$WORK/cache" --points "$POINTS" --workers 2 --seed 0 \
@@ -82,12 +85,12 @@ resume_flag() { [ -f "$WORK/run/stage$1/last.safetensors" ] && echo "--resume" |
 refine_flag() { [ -f "$WORK/run/stage1_bases/last.safetensors" ] || echo "--refine-bases $REFINE_STEPS"; }
 
 stamp "stage 1: $STAGE1_STEPS steps, then $REFINE_STEPS steps of C refinement"
-ganhead train --data "$WORK/cache" --stage 1 --preset small --out "$WORK/run" --steps "$STAGE1_STEPS" \
+ganhead train --data "$WORK/cache" --stage 1 --preset "$PRESET" --out "$WORK/run" --steps "$STAGE1_STEPS" \
   --seed "$SEED" --batch-size "$BATCH" --frame data --lbs-jacobian --broyden-steps 15 \
   --checkpoint-every 50 --threads "$THREADS" $(resume_flag 1) $(refine_flag)
 
 stamp "stage 2: $STAGE2_STEPS steps"
-ganhead train --data "$WORK/cache" --stage 2 --preset small --out "$WORK/run" --steps "$STAGE2_STEPS" \
+ganhead train --data "$WORK/cache" --stage 2 --preset "$PRESET" --out "$WORK/run" --steps "$STAGE2_STEPS" \
   --seed "$SEED" --batch-size "$BATCH" --checkpoint-every 50 --threads "$THREADS" $(resume_flag 2)
 
 stamp "export"

@@ -54,7 +54,7 @@ from pipeline.training.dataset import SamplingSpec, TrainingCache, data_frame
 from pipeline.training.losses import LossResult, Stage1Weights, Stage2Weights, stage1_losses, stage2_losses
 
 STAGE_PARTS: dict[int, tuple[str, ...]] = {
-    1: ("generator", "occupancy_net", "deformer.deshape_net", "deformer.bases_net", "z_shape"),
+    1: ("generator", "occupancy_net", "part_net", "deformer.deshape_net", "deformer.bases_net", "z_shape"),
     2: ("normal_net", "color_net", "z_detail", "z_color"),
 }
 DEFAULT_LR = {1: 1e-3, 2: 2e-3}
@@ -192,7 +192,10 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
 def _stage1_model(preset: Preset, n_codes: int, head: HeadModel, seed: int, frame: ModelFrame) -> GANHead:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return GANHead(preset, n_codes, head, frame)
+        model = GANHead(preset, n_codes, head, frame)
+    if preset.template_prior and model.template_prior is not None:
+        model.template_prior.build_()
+    return model
 
 
 class _Reporter:
@@ -318,6 +321,10 @@ def train(
         model = model_from_checkpoint(first, head)
         provenance = {"init": str(source), "init_step": first.step}
         init_ids = list(first.scan_ids)
+        if model.preset.uv_components:
+            from pipeline.training.uv_texture import init_uv_texture_model
+
+            provenance["uv_texture"] = init_uv_texture_model(model, Path(data), init_ids)
     else:
         model = None
     if model is not None and isinstance(preset, str) and preset != model.preset.name:

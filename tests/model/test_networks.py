@@ -149,7 +149,7 @@ def test_color_depends_on_pose_and_expression(head):
         assert not torch.allclose(model.color(x, torch.zeros(1, 32), moved, occ.feature, nrm.feature), base)
 
 
-@pytest.mark.parametrize("name", sorted(PRESETS))
+@pytest.mark.parametrize("name", sorted(n for n, p in PRESETS.items() if not p.template_prior))
 def test_geometric_init_is_positive_inside(name, head):
     """G starts as an occupancy blob: positive at the origin, falling with radius, negative far out."""
     model = GANHead.from_preset(name, 1, head_model=head)

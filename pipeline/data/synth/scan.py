@@ -6,8 +6,10 @@ parameters are known exactly: the scan's points relate to ``FlameLayer(β, ψ, �
 scale 1 and translation 0. `write_scan` stores it per the dataset contract:
 ``<dir>/<id>/<id>.ply`` (binary, vertex colours) or ``<id>.obj`` + ``<id>.mtl`` + ``<id>.png``
 (xatlas UVs, baked texture), and ``<id>/<id>_flame.npz`` (betas (100,), expression (50,),
-pose (15,), scale (), transl (3,), float32). Every file is written to a temporary name and
-renamed, with fixed bytes for equal input (no timestamps), so a dataset is byte-reproducible.
+pose (15,), scale (), transl (3,), float32) and ``<dir>/<id>/<id>_parts.npz`` (``labels`` (V,)
+uint8 per vertex, ``names`` the part names: skin, left_eye, right_eye, hair, clothing). Every file is
+written to a temporary name and renamed, with fixed bytes for equal input (no timestamps), so a
+dataset is byte-reproducible.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from pipeline.data.synth.sdf import (
     lattice_for_bounds,
     transform_points,
 )
-from pipeline.data.synth.texture import EyeFrames, ScanColours, SkinPattern, bake_texture
+from pipeline.data.synth.texture import PART_NAMES, EyeFrames, ScanColours, SkinPattern, bake_texture
 from pipeline.model.flame import FlameLayer
 from pipeline.model.head_model import HeadModel
 
@@ -61,6 +63,7 @@ class SynthScan:
         evaluated: how many points the SDF was evaluated at.
         voxel: marching-cubes voxel size, metres.
         colour_fn: the scan's colour function (surface points → sRGB), for texture baking.
+        part_labels: (V,) uint8 part of each vertex, an index into `PART_NAMES`.
     """
 
     params: ScanParams
@@ -73,6 +76,7 @@ class SynthScan:
     evaluated: int = 0
     voxel: float = 0.0
     colour_fn: object | None = field(default=None, repr=False)
+    part_labels: np.ndarray | None = None
 
 
 _LAYER: list[tuple[HeadModel, FlameLayer]] = []  # the last model and its layer (kept alive together)
@@ -309,6 +313,7 @@ def build_scan(model: HeadModel, params: ScanParams, resolution: int = DEFAULT_R
     times["mesh"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rgb = colours(verts)
+    labels = colours.part_labels(verts)
     times["colour"] = time.perf_counter() - t0
     return SynthScan(
         params=params,
@@ -321,6 +326,7 @@ def build_scan(model: HeadModel, params: ScanParams, resolution: int = DEFAULT_R
         evaluated=evaluated,
         voxel=lattice.voxel,
         colour_fn=colours,
+        part_labels=labels,
     )
 
 
@@ -447,4 +453,9 @@ def write_scan(
     npz = folder / f"{sid}_flame.npz"
     atomic_write_bytes(npz, npz_bytes(flame_arrays(scan.params)))
     written.append(npz)
+    if scan.part_labels is not None:
+        parts = folder / f"{sid}_parts.npz"
+        names = np.array(PART_NAMES)
+        atomic_write_bytes(parts, npz_bytes({"labels": scan.part_labels.astype(np.uint8), "names": names}))
+        written.append(parts)
     return written

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.asset import AVATAR_PARTS
 from pipeline.data.synth.hair import HairSDF, smoothstep
 from pipeline.data.synth.noise import ValueNoise
 from pipeline.data.synth.params import LookParams
@@ -30,6 +31,8 @@ from pipeline.data.synth.sdf import BustSDF, MeshSDF
 from pipeline.model.head_model import HeadModel
 
 SCLERA = np.array([0.9, 0.87, 0.84], np.float32)
+EYE_LABEL_DISTANCE = 0.0015  # metres: skin this close to an eyeball is labelled eye (the lid opening's cap)
+PART_NAMES = AVATAR_PARTS
 PUPIL = np.array([0.03, 0.03, 0.035], np.float32)
 MOUTH = np.array([0.32, 0.12, 0.12], np.float32)
 IRIS_ANGLE, PUPIL_ANGLE = 0.42, 0.16  # radians from the gaze axis on a ~15.5 mm eyeball
@@ -219,6 +222,29 @@ class ScanColours:
                 out[sel] += weights[sel, k, None] * paint(pts[sel])
         return np.clip(out / np.maximum(weights.sum(axis=1, keepdims=True), 1e-9), 0.0, 1.0).astype(np.float32)
 
+    def part_labels(self, points: np.ndarray) -> np.ndarray:
+        """(N,) uint8 index into `PART_NAMES` of each surface point: the closest bust component.
+
+        Eyes split by the nearer eyeball (left = the subject's left, +X, eye joint 3); the body is
+        clothing where its top covers it, skin elsewhere.
+        """
+        pts = np.asarray(points, np.float64)
+        parts = self.bust.components(pts)
+        names = ("head", "eyes", "body", "hair")
+        dist = np.stack([parts[n] for n in names], axis=1).astype(np.float64)
+        dist = np.where(np.isfinite(dist), dist, 1.0)
+        nearest = np.argmin(dist, axis=1)
+        nearest[(dist[:, 1] < EYE_LABEL_DISTANCE) & (nearest == 0)] = 1  # the skin cap over an eyeball
+        labels = np.zeros(len(pts), np.uint8)
+        c = self.eyes.centres
+        right = np.linalg.norm(pts - c[1], axis=1) < np.linalg.norm(pts - c[0], axis=1)
+        labels[nearest == 1] = np.where(right[nearest == 1], 2, 1)
+        labels[nearest == 3] = 3
+        body = np.nonzero(nearest == 2)[0]
+        if len(body):
+            labels[body[self._cloth_mask(pts[body]) > 0.5]] = 4
+        return labels
+
     def _head(self, pts: np.ndarray) -> np.ndarray:
         _, face, closest = self.skin_mesh.closest(pts)
         tri = self.skin_mesh.faces[face]
@@ -244,6 +270,22 @@ class ScanColours:
         col = col * (1.0 - in_iris[:, None]) + iris * in_iris[:, None]
         return _mix(col, PUPIL, smoothstep((PUPIL_ANGLE - angle) / 0.02))
 
+    def _cloth_mask(self, pts: np.ndarray) -> np.ndarray:
+        """(N,) in [0, 1]: how much the top covers each body point (0 for a bare neckline)."""
+        look = self.look
+        if look.neckline == "bare":
+            return np.zeros(len(pts))
+        p = self.bust.body.local(pts)
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        front = smoothstep((z - 0.0) / 0.03)
+        edge = {"crew": -0.028, "v": -0.03, "scoop": -0.045}[look.neckline]
+        line = edge - 0.012 * front + 0.01 * (1.0 - front)
+        if look.neckline == "v":
+            line = line - front * 0.07 * np.clip(1.0 - np.abs(x) / 0.06, 0.0, 1.0)
+        elif look.neckline == "scoop":
+            line = line - front * 0.035 * np.clip(1.0 - (x / 0.09) ** 2, 0.0, 1.0)
+        return smoothstep((line - y) / 0.003)
+
     def _body(self, pts: np.ndarray) -> np.ndarray:
         look = self.look
         p = self.bust.body.local(pts)
@@ -254,15 +296,7 @@ class ScanColours:
         )
         if look.neckline == "bare":
             return skin
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
-        front = smoothstep((z - 0.0) / 0.03)
-        edge = {"crew": -0.028, "v": -0.03, "scoop": -0.045}[look.neckline]
-        line = edge - 0.012 * front + 0.01 * (1.0 - front)
-        if look.neckline == "v":
-            line = line - front * 0.07 * np.clip(1.0 - np.abs(x) / 0.06, 0.0, 1.0)
-        elif look.neckline == "scoop":
-            line = line - front * 0.035 * np.clip(1.0 - (x / 0.09) ** 2, 0.0, 1.0)
-        cloth_mask = smoothstep((line - y) / 0.003)
+        cloth_mask = self._cloth_mask(pts)
         weave = 1.0 + 0.05 * self.noise(p + 2.0, 160.0) - 0.12 * smoothstep((self.noise(p + 4.0, 25.0) - 0.3) / 0.4)
         cloth = np.asarray(look.cloth_colour, np.float64)[None] * weave[:, None]
         return cloth * cloth_mask[:, None] + skin * (1.0 - cloth_mask[:, None])
