@@ -169,3 +169,91 @@ class AvatarAsset:
                 digest.update(np.ascontiguousarray(shape.point_indices).tobytes())
         digest.update(np.ascontiguousarray(self.skeleton.bind_transforms).tobytes())
         return digest.hexdigest()
+
+
+PART_PRIM_NAMES = {
+    "skin": "Head",
+    "left_eye": "LeftEye",
+    "right_eye": "RightEye",
+    "hair": "Hair",
+    "clothing": "Clothing",
+}
+PART_MATERIALS = {"skin": "Skin", "left_eye": "Eyes", "right_eye": "Eyes", "hair": "Hair", "clothing": "Clothing"}
+
+
+def part_prim_name(part: str) -> str:
+    """The mesh prim / glTF mesh name of a part: ``Head`` for the skin, ``LeftEye``, ``Hair``, …"""
+    if part in PART_PRIM_NAMES:
+        return PART_PRIM_NAMES[part]
+    return "".join(word.capitalize() for word in part.split("_") if word.isalnum()) or "Part"
+
+
+def part_material_name(part: str) -> str:
+    """The material a part binds: ``Skin``, ``Eyes`` (both eyeballs), ``Hair``, ``Clothing``, …"""
+    return PART_MATERIALS.get(part, part_prim_name(part))
+
+
+@dataclass
+class PartMesh:
+    """One part of a LOD as its own mesh (`split_parts`).
+
+    Attributes:
+        part: the part name (``skin``, ``left_eye``, ``hair``, …).
+        mesh: the part's `LodMesh`.
+        source_points: (V_part,) int64 index of each of its points in the LOD.
+    """
+
+    part: str
+    mesh: LodMesh
+    source_points: np.ndarray
+
+
+def split_parts(lod: LodMesh) -> list[PartMesh]:
+    """One mesh per part of ``lod`` (its ``face_parts``), in part order; the whole LOD as ``skin`` without parts.
+
+    Each part keeps only its own points (renumbered, order kept), UVs, influences and the
+    blendshape offsets on its points (shapes that do not reach the part are left out). A point on
+    the border of two parts belongs to both, so the parts together cover the surface without gaps.
+    """
+    parts = {name: np.asarray(f, np.int64) for name, f in lod.face_parts.items() if len(f)}
+    if len(parts) <= 1:
+        name = next(iter(parts), "skin")
+        return [PartMesh(name, lod, np.arange(lod.n_points, dtype=np.int64))]
+    out = []
+    for name, face_idx in parts.items():
+        faces = np.asarray(lod.faces, np.int64)[face_idx]
+        used = np.unique(faces)
+        remap = np.full(lod.n_points, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        uv_faces = np.asarray(lod.uv_faces, np.int64)[face_idx]
+        uv_used = np.unique(uv_faces)
+        uv_remap = np.full(len(lod.uvs), -1, np.int64)
+        uv_remap[uv_used] = np.arange(len(uv_used))
+        shapes = []
+        for shape in lod.blendshapes:
+            idx = np.asarray(shape.point_indices, np.int64)
+            keep = remap[idx] >= 0
+            if keep.any():
+                shapes.append(
+                    BlendShape(shape.name, shape.offsets[keep], remap[idx[keep]].astype(np.int32), shape.group)
+                )
+        out.append(
+            PartMesh(
+                name,
+                LodMesh(
+                    name=lod.name,
+                    points=lod.points[used],
+                    faces=remap[faces].astype(np.int32),
+                    uvs=lod.uvs[uv_used],
+                    uv_faces=uv_remap[uv_faces].astype(np.int32),
+                    joint_indices=lod.joint_indices[used],
+                    joint_weights=lod.joint_weights[used],
+                    normals=None if lod.normals is None else lod.normals[used],
+                    blendshapes=shapes,
+                    textures=dict(lod.textures),
+                    face_parts={name: np.arange(len(faces), dtype=np.int32)},
+                ),
+                used,
+            )
+        )
+    return out

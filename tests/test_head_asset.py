@@ -167,3 +167,38 @@ def test_embedded_head_model_becomes_an_asset(tmp_path):
         assert jaw[:, 1].min() < -0.003  # opening the jaw moves the chin down by millimetres
     path = export_usd(asset, tmp_path / "head.usdc")
     assert Usd.Stage.Open(str(path)).GetDefaultPrim().GetName() == "head"
+
+
+def test_embedded_head_exports_each_part_as_its_own_mesh_and_material(tmp_path):
+    """Skin, left and right eyeball are separate Mesh prims; the eyes bind the Eyes material and
+    follow only their eye joints, so turning an eye joint turns that eyeball and nothing else."""
+    from pxr import UsdGeom, UsdShade, UsdSkel
+
+    model = load_head_model()
+    asset = head_asset(model, tmp_path / "tex", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    path = export_usd(asset, tmp_path / "head.usda")
+    stage = Usd.Stage.Open(str(path))
+    meshes = {p.GetName(): p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)}
+    assert set(meshes) == {"Head", "LeftEye", "RightEye"}
+    parts = {name: prim.GetAttribute("ganhead:part").Get() for name, prim in meshes.items()}
+    assert parts == {"Head": "skin", "LeftEye": "left_eye", "RightEye": "right_eye"}
+    looks = {n: UsdShade.MaterialBindingAPI(p).ComputeBoundMaterial()[0].GetPath().name for n, p in meshes.items()}
+    assert looks == {"Head": "Skin", "LeftEye": "Eyes", "RightEye": "Eyes"}
+    total = sum(len(UsdGeom.Mesh(p).GetFaceVertexCountsAttr().Get()) for p in meshes.values())
+    assert total == asset.lods[0].n_faces
+    for name, joint in (("LeftEye", 3), ("RightEye", 4)):
+        binding = UsdSkel.BindingAPI(meshes[name])
+        indices = np.asarray(binding.GetJointIndicesPrimvar().Get()).reshape(-1, 4)
+        weights = np.asarray(binding.GetJointWeightsPrimvar().Get()).reshape(-1, 4)
+        assert np.all(weights[:, 0] > 0.999) and np.all(indices[:, 0] == joint)
+    eye = len(UsdGeom.Mesh(meshes["LeftEye"]).GetPointsAttr().Get())
+    theta = np.zeros(15)
+    theta[9:12] = [0.0, 0.4, 0.0]  # left eye turns 0.4 rad about Y
+    rest = usdskel_points(stage)
+    assert rest["/head/Geom/LeftEye"].shape == (eye, 3)
+    posed = skin_lod(asset.lods[0], asset.skeleton, theta)
+    moved = np.linalg.norm(posed - asset.lods[0].points, axis=1)
+    left = asset.lods[0].face_parts["left_eye"]
+    left_points = np.unique(asset.lods[0].faces[left])
+    others = np.setdiff1d(np.arange(asset.lods[0].n_points), left_points)
+    assert moved[left_points].max() > 0.002 and moved[others].max() < 1e-6

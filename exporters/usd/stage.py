@@ -6,8 +6,11 @@ Layout (the contract with ``ganhead validate`` and the DCC importers)::
                                variantSet LOD = lod0..lodN (each holds Geom and Looks)
       /Skel                    Skeleton (+ SkelBindingAPI and skel:animationSource when animated)
         /Anim                  SkelAnimation (only when animated)
-      /Geom/Head               Mesh + SkelBindingAPI + MaterialBindingAPI, child BlendShapes
-      /Looks/Skin              Material: UsdPreviewSurface + albedo + normal textures
+      /Geom/Head               the skin: Mesh + SkelBindingAPI + MaterialBindingAPI, child BlendShapes
+      /Geom/LeftEye, RightEye  the eyeballs (rigid on their eye joints), /Geom/Hair, /Geom/Clothing when
+                               present: one Mesh per part (`pipeline.asset.split_parts`), ``ganhead:part``
+      /Looks/Skin              Material: UsdPreviewSurface + albedo + normal textures; Looks/Eyes,
+                               Looks/Hair, Looks/Clothing for the other parts (the LOD's shared atlas)
 
 Textures are written next to the layer as ``textures/<lod>_<role>.png`` and referenced as
 ``./textures/<lod>_<role>.png``.
@@ -20,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pxr import Kind, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils
+from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils
 
 from exporters.textures import copy_texture
 from exporters.usd import anim as usd_anim
@@ -30,13 +33,14 @@ from exporters.usd.lod_variants import author_lod_variants
 from exporters.usd.material import bind_material, define_skin_material
 from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
 from pipeline.animation.sequence import FlameSequence
-from pipeline.asset import AvatarAsset, LodMesh
+from pipeline.asset import AvatarAsset, LodMesh, PartMesh, part_material_name, part_prim_name, split_parts
 from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 FORMATS = ("usdc", "usda", "usdz")
 TEXTURE_ROLES = ("albedo", "normal")
 ASSET_VERSION = "1"
+PART_ATTR = "ganhead:part"  # token on every part mesh: skin, left_eye, right_eye, hair, clothing
 
 
 def resolve_format(path: Path, fmt: str | None) -> str:
@@ -138,6 +142,23 @@ def check_asset(asset: AvatarAsset) -> None:
         _check_lod(asset.asset_id, i, lod, n_joints)
 
 
+def restrict_shapes(shapes: list[ExportShape], lod: LodMesh, part: PartMesh) -> list[ExportShape]:
+    """The LOD's export shapes restricted to one part's points (renumbered); shapes that miss it are left out."""
+    if part.mesh is lod:
+        return shapes
+    reach = {s.name for s in part.mesh.blendshapes}
+    remap = np.full(lod.n_points, -1, np.int64)
+    remap[part.source_points] = np.arange(len(part.source_points))
+    out = []
+    for shape in shapes:
+        if shape.source not in reach:
+            continue
+        idx = remap[np.asarray(shape.point_indices, np.int64)]
+        keep = idx >= 0
+        out.append(ExportShape(shape.name, shape.source, shape.scale, shape.offsets[keep], idx[keep].astype(np.int32)))
+    return out
+
+
 def _write_textures(lod: LodMesh, folder: Path) -> dict[str, str]:
     rel: dict[str, str] = {}
     for role in TEXTURE_ROLES:
@@ -200,15 +221,22 @@ def build_stage(
     def author(index: int, name: str) -> None:
         lod = asset.lods[index]
         textures = _write_textures(lod, layer_dir)
-        stage.DefinePrim(root_path.AppendChild("Geom"), "Scope")
-        mesh = define_mesh(stage, root_path.AppendChild("Geom").AppendChild("Head"), lod)
-        binding = bind_skin(mesh, skel_path, lod)
-        define_blendshapes(binding, written[name])
-        stage.DefinePrim(root_path.AppendChild("Looks"), "Scope")
-        material = define_skin_material(
-            stage, root_path.AppendChild("Looks").AppendChild("Skin"), textures.get("albedo"), textures.get("normal")
-        )
-        bind_material(mesh.GetPrim(), material)
+        geom = root_path.AppendChild("Geom")
+        looks = root_path.AppendChild("Looks")
+        stage.DefinePrim(geom, "Scope")
+        stage.DefinePrim(looks, "Scope")
+        materials: dict[str, UsdShade.Material] = {}
+        for piece in split_parts(lod):
+            mesh = define_mesh(stage, geom.AppendChild(part_prim_name(piece.part)), piece.mesh)
+            binding = bind_skin(mesh, skel_path, piece.mesh)
+            define_blendshapes(binding, restrict_shapes(written[name], lod, piece))
+            mesh.GetPrim().CreateAttribute(PART_ATTR, Sdf.ValueTypeNames.Token, custom=True).Set(piece.part)
+            look = part_material_name(piece.part)
+            if look not in materials:
+                materials[look] = define_skin_material(
+                    stage, looks.AppendChild(look), textures.get("albedo"), textures.get("normal")
+                )
+            bind_material(mesh.GetPrim(), materials[look])
 
     author_lod_variants(prim, [lod.name for lod in asset.lods], author)
 
