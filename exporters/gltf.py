@@ -1,6 +1,8 @@
 """glTF 2.0 binary (GLB) export of an `AvatarAsset` LOD, for engines (Godot, Unity, three.js).
 
-One skinned, morphing mesh: POSITION, NORMAL, TEXCOORD_0 (V flipped: glTF's UV origin is the
+One skinned mesh per part of the LOD (``Head`` = the skin, ``LeftEye``, ``RightEye``, ``Hair``,
+``Clothing``; `pipeline.asset.split_parts`), each with ``extras.part``, a material per part and the
+morph targets that reach it; every mesh has POSITION, NORMAL, TEXCOORD_0 (V flipped: glTF's UV origin is the
 image's top-left), TANGENT (MikkTSpace-style, from the UVs), JOINTS_0/WEIGHTS_0 (4 influences),
 morph targets stored as glTF sparse accessors and named in ``mesh.extras.targetNames``; a skin
 whose 5 joints are a node hierarchy with inverse bind matrices; a metal-free PBR material with the
@@ -33,7 +35,7 @@ from exporters.gltf_morphs import (
     target_weights,
 )
 from pipeline import __version__
-from pipeline.asset import AvatarAsset, LodMesh, Skeleton
+from pipeline.asset import AvatarAsset, LodMesh, PartMesh, Skeleton, part_material_name, part_prim_name, split_parts
 from pipeline.errors import UserError
 
 MESH_NAME = "Head"
@@ -97,42 +99,8 @@ def export_glb(
     curves = source_weights(mesh.blendshapes, sequence[0], sequence[1]) if sequence is not None else None
     targets = plan_targets(mesh.blendshapes, blendshape_weights, asset.rig_maps, curves)
 
-    split = split_seams(mesh.faces, mesh.uv_faces, len(mesh.uvs))
-    src = split.source
-    positions = np.asarray(mesh.points, dtype=np.float32)[src]
-    normals = _normals(mesh)[src]
-    uvs = np.asarray(mesh.uvs, dtype=np.float64)[split.uv_index]
-    tangents = vertex_tangents(positions, normals, uvs, split.faces)
-    texcoord = np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1).astype(np.float32)
-    joints, weights = _skin(mesh, src)
-
     gb = GlbBuilder(generator=f"ganhead-pipeline {__version__}")
     gb.gltf["asset"]["extras"] = _asset_extras(asset, mesh.name, blendshape_weights)
-    attributes = {
-        "POSITION": gb.accessor(positions, target=ARRAY_BUFFER, bounds=True),
-        "NORMAL": gb.accessor(normals, target=ARRAY_BUFFER),
-        "TANGENT": gb.accessor(tangents, target=ARRAY_BUFFER),
-        "TEXCOORD_0": gb.accessor(texcoord, target=ARRAY_BUFFER),
-        "JOINTS_0": gb.accessor(joints, target=ARRAY_BUFFER),
-        "WEIGHTS_0": gb.accessor(weights, target=ARRAY_BUFFER),
-    }
-    index_dtype = np.uint16 if split.n_vertices <= 0xFFFF else np.uint32
-    indices = gb.accessor(split.faces.reshape(-1).astype(index_dtype), target=ELEMENT_ARRAY_BUFFER)
-    primitive: dict[str, Any] = {"attributes": attributes, "indices": indices, "mode": 4}
-    material = _material(gb, mesh, asset.asset_id)
-    if material is not None:
-        primitive["material"] = material
-    gltf_mesh: dict[str, Any] = {"name": MESH_NAME, "primitives": [primitive]}
-    if targets:
-        primitive["targets"] = [{"POSITION": _target_accessor(gb, t, src, mesh.n_points)} for t in targets]
-        gltf_mesh["weights"] = [0.0] * len(targets)
-        gltf_mesh["extras"] = {
-            "targetNames": [t.name for t in targets],
-            "targetScales": [float(t.scale) for t in targets],
-            "blendshapeWeightMode": blendshape_weights,
-        }
-    mesh_index = gb.add("meshes", gltf_mesh)
-
     joint_nodes = _joint_nodes(gb, skel)
     roots = [joint_nodes[j] for j in range(len(joint_nodes)) if int(skel.parents[j]) < 0]
     ibm = np.linalg.inv(np.asarray(skel.bind_transforms, dtype=np.float64)).astype(np.float32)
@@ -145,17 +113,88 @@ def export_glb(
             "skeleton": roots[0],
         },
     )
-    mesh_node = gb.add("nodes", {"name": MESH_NAME, "mesh": mesh_index, "skin": skin})
-    gb.add("scenes", {"name": asset.asset_id, "nodes": [mesh_node, *roots]})
+    materials: dict[str, int | None] = {}
+    images: dict[str, int] = {}
+    mesh_nodes: list[tuple[int, list[MorphTarget]]] = []
+    for piece in split_parts(mesh):
+        part_targets = _restrict_targets(targets, mesh, piece)
+        look = part_material_name(piece.part)
+        if look not in materials:
+            materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images)
+        name = part_prim_name(piece.part)
+        gltf_mesh = _part_mesh(gb, piece.mesh, part_targets, materials[look], name, blendshape_weights)
+        gltf_mesh["extras"] = {**gltf_mesh.get("extras", {}), "part": piece.part}
+        node = gb.add("nodes", {"name": name, "mesh": gb.add("meshes", gltf_mesh), "skin": skin})
+        mesh_nodes.append((node, part_targets))
+    gb.add("scenes", {"name": asset.asset_id, "nodes": [n for n, _ in mesh_nodes] + roots})
     gb.gltf["scene"] = 0
 
     if sequence is not None:
         pose, _expression, fps = sequence
-        morph = target_weights(targets, curves or {}, len(pose)) if targets else None
-        _animation(gb, joint_rotation_curves(skel, pose), fps, joint_nodes, mesh_node, morph)
+        morphs = [(node, target_weights(t, curves or {}, len(pose))) for node, t in mesh_nodes if t]
+        _animation(gb, joint_rotation_curves(skel, pose), fps, joint_nodes, morphs)
 
     path.parent.mkdir(parents=True, exist_ok=True)
     return gb.write(path)
+
+
+def _restrict_targets(targets: list[MorphTarget], lod: LodMesh, piece: PartMesh) -> list[MorphTarget]:
+    """The LOD's targets on one part's points (renumbered); targets that miss the part are left out."""
+    if piece.mesh is lod:
+        return targets
+    reach = {s.name for s in piece.mesh.blendshapes}
+    remap = np.full(lod.n_points, -1, np.int64)
+    remap[piece.source_points] = np.arange(len(piece.source_points))
+    out = []
+    for t in targets:
+        if t.source not in reach:
+            continue
+        idx = remap[np.asarray(t.point_indices, np.int64)]
+        keep = idx >= 0
+        out.append(MorphTarget(t.name, t.source, t.scale, np.asarray(t.offsets)[keep], idx[keep].astype(np.int32)))
+    return out
+
+
+def _part_mesh(
+    gb: GlbBuilder,
+    mesh: LodMesh,
+    targets: list[MorphTarget],
+    material: int | None,
+    name: str,
+    blendshape_weights: str,
+) -> dict[str, Any]:
+    """The glTF mesh of one part: seams split, tangents, skin attributes, sparse morph targets."""
+    split = split_seams(mesh.faces, mesh.uv_faces, len(mesh.uvs))
+    src = split.source
+    positions = np.asarray(mesh.points, dtype=np.float32)[src]
+    normals = _normals(mesh)[src]
+    uvs = np.asarray(mesh.uvs, dtype=np.float64)[split.uv_index]
+    tangents = vertex_tangents(positions, normals, uvs, split.faces)
+    texcoord = np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1).astype(np.float32)
+    joints, weights = _skin(mesh, src)
+    attributes = {
+        "POSITION": gb.accessor(positions, target=ARRAY_BUFFER, bounds=True),
+        "NORMAL": gb.accessor(normals, target=ARRAY_BUFFER),
+        "TANGENT": gb.accessor(tangents, target=ARRAY_BUFFER),
+        "TEXCOORD_0": gb.accessor(texcoord, target=ARRAY_BUFFER),
+        "JOINTS_0": gb.accessor(joints, target=ARRAY_BUFFER),
+        "WEIGHTS_0": gb.accessor(weights, target=ARRAY_BUFFER),
+    }
+    index_dtype = np.uint16 if split.n_vertices <= 0xFFFF else np.uint32
+    indices = gb.accessor(split.faces.reshape(-1).astype(index_dtype), target=ELEMENT_ARRAY_BUFFER)
+    primitive: dict[str, Any] = {"attributes": attributes, "indices": indices, "mode": 4}
+    if material is not None:
+        primitive["material"] = material
+    gltf_mesh: dict[str, Any] = {"name": name, "primitives": [primitive]}
+    if targets:
+        primitive["targets"] = [{"POSITION": _target_accessor(gb, t, src, mesh.n_points)} for t in targets]
+        gltf_mesh["weights"] = [0.0] * len(targets)
+        gltf_mesh["extras"] = {
+            "targetNames": [t.name for t in targets],
+            "targetScales": [float(t.scale) for t in targets],
+            "blendshapeWeightMode": blendshape_weights,
+        }
+    return gltf_mesh
 
 
 def _normals(mesh: LodMesh) -> np.ndarray:
@@ -286,26 +325,33 @@ def _image_mime(path: Path, role: str, where: str) -> str:
     raise UserError(f"{where}: textures.{role}: {path} is not a PNG or JPEG image (glTF allows only those)")
 
 
-def _material(gb: GlbBuilder, mesh: LodMesh, asset_id: str) -> int | None:
+def _material(
+    gb: GlbBuilder, mesh: LodMesh, asset_id: str, name: str = MATERIAL_NAME, shared: dict[str, int] | None = None
+) -> int | None:
+    """A PBR material with the LOD's textures; ``shared`` (role:file → texture) embeds each image once."""
     where = f"asset {asset_id} {mesh.name}"
     textures = {}
+    shared = {} if shared is None else shared
     for role in ("albedo", "normal"):
         file = mesh.textures.get(role)
         if file is None:
             continue
         file = Path(file)
-        mime = _image_mime(file, role, where)
-        image = gb.add(
-            "images",
-            {"name": f"{mesh.name}_{role}", "mimeType": mime, "bufferView": gb.buffer_view(file.read_bytes())},
-        )
-        if "samplers" not in gb.gltf:
-            gb.add("samplers", {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR})
-        textures[role] = gb.add("textures", {"sampler": 0, "source": image})
+        key = f"{role}:{file}"
+        if key not in shared:
+            mime = _image_mime(file, role, where)
+            image = gb.add(
+                "images",
+                {"name": f"{mesh.name}_{role}", "mimeType": mime, "bufferView": gb.buffer_view(file.read_bytes())},
+            )
+            if "samplers" not in gb.gltf:
+                gb.add("samplers", {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR})
+            shared[key] = gb.add("textures", {"sampler": 0, "source": image})
+        textures[role] = shared[key]
     if not textures:
         return None
     pbr: dict[str, Any] = {"metallicFactor": 0.0, "roughnessFactor": 0.6}
-    material: dict[str, Any] = {"name": MATERIAL_NAME, "pbrMetallicRoughness": pbr}
+    material: dict[str, Any] = {"name": name, "pbrMetallicRoughness": pbr}
     if "albedo" in textures:
         pbr["baseColorTexture"] = {"index": textures["albedo"]}
     if "normal" in textures:
@@ -343,10 +389,9 @@ def _animation(
     rotations: np.ndarray,
     fps: float,
     joint_nodes: list[int],
-    mesh_node: int,
-    morph: np.ndarray | None,
+    morphs: list[tuple[int, np.ndarray]],
 ) -> None:
-    """One clip: (J, T, 4) joint rotations and (T, n_targets) morph weights, keyed at t / fps seconds."""
+    """One clip: (J, T, 4) joint rotations and, per mesh node, (T, n_targets) morph weights, keyed at t / fps s."""
     n_frames = rotations.shape[1]
     times = gb.accessor((np.arange(n_frames) / fps).astype(np.float32), bounds=True)
     samplers: list[dict[str, Any]] = []
@@ -354,7 +399,7 @@ def _animation(
     for j, node in enumerate(joint_nodes):
         samplers.append({"input": times, "output": gb.accessor(rotations[j]), "interpolation": "LINEAR"})
         channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "rotation"}})
-    if morph is not None:
+    for mesh_node, morph in morphs:
         samplers.append({"input": times, "output": gb.accessor(morph.reshape(-1)), "interpolation": "LINEAR"})
         channels.append({"sampler": len(samplers) - 1, "target": {"node": mesh_node, "path": "weights"}})
     gb.add("animations", {"name": ANIMATION_NAME, "samplers": samplers, "channels": channels})

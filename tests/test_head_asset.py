@@ -202,3 +202,25 @@ def test_embedded_head_exports_each_part_as_its_own_mesh_and_material(tmp_path):
     left_points = np.unique(asset.lods[0].faces[left])
     others = np.setdiff1d(np.arange(asset.lods[0].n_points), left_points)
     assert moved[left_points].max() > 0.002 and moved[others].max() < 1e-6
+
+
+def test_embedded_head_glb_has_one_mesh_per_part_sharing_the_textures(tmp_path):
+    from exporters.gltf import export_glb
+    from pipeline.validation.glb import read_glb
+
+    model = load_head_model()
+    asset = head_asset(model, tmp_path / "tex", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    seq = demo_sequence(asset.rig_maps, fps=10.0, seconds=0.5)
+    gltf = read_glb(export_glb(asset, tmp_path / "head.glb", animation=seq)).json
+    meshes = {m["name"]: m for m in gltf["meshes"]}
+    assert set(meshes) == {"Head", "LeftEye", "RightEye"}
+    assert {m["extras"]["part"] for m in meshes.values()} == {"skin", "left_eye", "right_eye"}
+    names = {gltf["materials"][m["primitives"][0]["material"]]["name"] for m in meshes.values()}
+    assert names == {"Skin", "Eyes"}
+    assert len(gltf["images"]) == 2  # albedo and normal, embedded once for all parts
+    skinned = [n for n in gltf["nodes"] if "mesh" in n]
+    assert len(skinned) == 3 and all(n["skin"] == 0 for n in skinned)
+    weights_channels = [c for c in gltf["animations"][0]["channels"] if c["target"]["path"] == "weights"]
+    with_targets = [i for i, n in enumerate(gltf["nodes"]) if "mesh" in n and gltf["meshes"][n["mesh"]].get("weights")]
+    assert sorted(c["target"]["node"] for c in weights_channels) == sorted(with_targets)
+    assert len(meshes["Head"]["extras"]["targetNames"]) > 100
