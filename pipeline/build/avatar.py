@@ -39,6 +39,7 @@ import numpy as np
 from pipeline.asset import AvatarAsset, LodMesh, RigMaps, Skeleton
 from pipeline.build.codes import AvatarCodes
 from pipeline.build.fields import AvatarFields, ganhead_fields
+from pipeline.build.parts import compose_parts
 from pipeline.build.textures import write_maps
 from pipeline.config import BakeSettings, ExtractSettings, LodSettings
 from pipeline.errors import UserError, WorkFailed
@@ -171,7 +172,10 @@ class _Clock:
 
 
 def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
-    """Step 1: MISE + marching cubes of G in the cube around the subject's canonical FLAME.
+    """Step 1: MISE + marching cubes of G in the cube around the subject's canonical FLAME, split into parts.
+
+    With a part head the surface comes back as skin, eyeballs, hair and clothing
+    (`pipeline.build.parts.compose_parts`).
 
     Args:
         fields: the avatar's fields (occupancy, FLAME vertices and eye anchors, model frame).
@@ -183,7 +187,7 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
     """
     ext = settings.extract
     grid = grid_around(fields.flame_vertices, ext.resolution, settings.margin)
-    return extract_surface(
+    surface = extract_surface(
         fields.occupancy,
         grid,
         start=ext.mise_start,
@@ -194,6 +198,7 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
         drop_unanchored=bool(fields.anchors),  # blobs in empty space are not parts; eyeballs are
         chunk=settings.chunk,
     )
+    return compose_parts(surface, fields)
 
 
 def lod_bases(fields: AvatarFields, points: np.ndarray, chunk: int) -> tuple[np.ndarray, LearnedBases]:

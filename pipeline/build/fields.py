@@ -51,6 +51,9 @@ class AvatarFields:
         joints: (5, 3) float64 rest joints J(β), metres, asset frame.
         betas: (100,) float64 identity β.
         anchors: part name → (3,) model-frame point (the eye joints at the canonical pose).
+        parts: (N, 3) points → (N,) int part label (`pipeline.asset.AVATAR_PARTS`) of the model's
+            part head, or None when the model has none.
+        eyeballs: the explicit eyeballs the asset gets (model frame), empty without a part head.
     """
 
     occupancy: Callable[[np.ndarray], np.ndarray]
@@ -63,6 +66,31 @@ class AvatarFields:
     joints: np.ndarray
     betas: np.ndarray
     anchors: dict[str, np.ndarray] = field(default_factory=dict)
+    parts: Callable[[np.ndarray], np.ndarray] | None = None
+    eyeballs: list[Eyeball] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Eyeball:
+    """An explicit eyeball: a sphere rigid on its eye joint, gaze along +Z at the canonical pose.
+
+    Attributes:
+        part: ``left_eye`` or ``right_eye``.
+        centre: (3,) model-frame centre (the eye joint at the canonical pose).
+        radius: model units.
+        joint: its joint index (3 or 4).
+        iris: (3,) sRGB iris colour in [0, 1].
+    """
+
+    part: str
+    centre: np.ndarray
+    radius: float
+    joint: int
+    iris: np.ndarray
+
+    def contains(self, points: np.ndarray, slack: float = 1.03) -> np.ndarray:
+        """(N,) bool: points on or inside the sphere (radius × ``slack``)."""
+        return np.linalg.norm(np.asarray(points, np.float64) - self.centre, axis=1) < self.radius * slack
 
 
 def _canonical_flame(layer: FlameLayer, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -134,6 +162,38 @@ class GanheadFields:
             betas=self.betas,
             anchors={EYES[0]: posed_joints[LEFT_EYE_JOINT], EYES[1]: posed_joints[RIGHT_EYE_JOINT]},
         )
+        if model.part_net is not None and model.template_prior is not None:
+            self.fields.parts = self.parts
+            radii = model.template_prior.surface.eye_radii
+            joints = (LEFT_EYE_JOINT, RIGHT_EYE_JOINT)
+            centres = [posed_joints[j] for j in joints]
+            iris = self._iris_colour(centres, radii)
+            self.fields.eyeballs = [
+                Eyeball(EYES[k], np.asarray(centres[k], np.float64), float(radii[k]), joints[k], iris)
+                for k in range(2)
+                if radii[k] > 0
+            ]
+
+    def _iris_colour(self, centres: list[np.ndarray], radii: np.ndarray) -> np.ndarray:
+        """The model's colour in front of the pupils (what the scans show there), darkened to an iris tone."""
+        probe = np.stack([c + [0.0, 0.0, 1.05 * r] for c, r in zip(centres, radii, strict=True)]).astype(np.float32)
+        rgb = self.surface(probe)[0].astype(np.float64).mean(axis=0)
+        luminance = float(rgb @ [0.2126, 0.7152, 0.0722])
+        return np.clip(rgb * min(1.0, 0.3 / max(luminance, 1e-3)), 0.02, 1.0)
+
+    def parts(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) model-frame points → (N,) int32 argmax of the part head at D(x, β)."""
+        if len(points) == 0:
+            return np.zeros(0, np.int32)
+
+        def run(x: torch.Tensor) -> list[torch.Tensor]:
+            occ = self.model.occupancy(self.model.neutral(x, self.beta_t), self.volume)
+            return [self.model.part_logits(occ.feature).argmax(dim=-1).to(torch.float32)]
+
+        return self._chunks(points, run)[0].astype(np.int32)
+
+    def _rigid_eyes(self, points: np.ndarray) -> list[tuple[Eyeball, np.ndarray]]:
+        return [(eye, np.nonzero(eye.contains(points))[0]) for eye in self.fields.eyeballs]
 
     def _points(self, points: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device).to(self.dtype)[None]
@@ -167,6 +227,9 @@ class GanheadFields:
             return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), nrm.normal]
 
         color, normal = self._chunks(points, run)
+        for eye, idx in self._rigid_eyes(points):
+            if len(idx):
+                color[idx], normal[idx] = paint_eye(points[idx], eye)
         return color, normal
 
     def color(self, points: np.ndarray) -> np.ndarray:
@@ -187,7 +250,43 @@ class GanheadFields:
             return [b.weights, b.expr_dirs, b.pose_dirs]
 
         w, e, p = self._chunks(points, run)
+        for eye, idx in self._rigid_eyes(points):  # eyeballs turn rigidly with their joint, nothing else
+            w[idx] = 0.0
+            w[idx, eye.joint] = 1.0
+            e[idx] = 0.0
+            p[idx] = 0.0
         return w, e, p
+
+
+SCLERA = np.array([0.88, 0.86, 0.83])
+PUPIL = np.array([0.02, 0.02, 0.025])
+IRIS_ANGLE, PUPIL_ANGLE = 0.42, 0.16  # radians from the gaze axis on a ~12 mm eyeball
+
+
+def paint_eye(points: np.ndarray, eye: Eyeball) -> tuple[np.ndarray, np.ndarray]:
+    """Albedo (N, 3) in [0, 1] and outward unit normals (N, 3) of an eyeball at (N, 3) model-frame points.
+
+    Sclera with a warm rim, an iris of ``eye.iris`` with radial fibres and a dark limbal ring, a
+    black pupil; angles from the gaze axis (+Z at the canonical pose).
+    """
+    d = np.asarray(points, np.float64) - eye.centre
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    angle = np.arccos(np.clip(d[:, 2], -1.0, 1.0))
+    around = np.arctan2(d[:, 1], d[:, 0])
+
+    def step(x: np.ndarray) -> np.ndarray:
+        t = np.clip(x, 0.0, 1.0)
+        return t * t * (3.0 - 2.0 * t)
+
+    colour = SCLERA[None] * (1.0 - 0.25 * step((angle - 1.1) / 0.7))[:, None]
+    colour = colour + np.array([0.05, -0.03, -0.03]) * step((angle - 0.9) / 0.5)[:, None]
+    fibres = 0.8 + 0.25 * np.cos(around * 23.0) * np.cos(around * 7.0 + angle * 30.0)
+    iris = eye.iris[None] * fibres[:, None] * (1.0 - 0.45 * step((angle - 0.8 * IRIS_ANGLE) / 0.08))[:, None]
+    in_iris = step((IRIS_ANGLE - angle) / 0.025)[:, None]
+    colour = colour * (1.0 - in_iris) + iris * in_iris
+    in_pupil = step((PUPIL_ANGLE - angle) / 0.02)[:, None]
+    colour = colour * (1.0 - in_pupil) + PUPIL[None] * in_pupil
+    return np.clip(colour, 0.0, 1.0).astype(np.float32), d.astype(np.float32)
 
 
 def ganhead_fields(

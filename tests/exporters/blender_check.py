@@ -186,9 +186,11 @@ def check(path: Path, jaw_angle: float, frames: list[int] | None = None) -> dict
     skinned = [
         (o, m.object) for o in objects if o.type == "MESH" for m in o.modifiers if m.type == "ARMATURE" and m.object
     ]
-    if len(skinned) != 1:
-        raise RuntimeError(f"expected 1 skinned mesh, got {[(o.name, o.type) for o in objects]}")
-    mesh_obj, arm = skinned[0]
+    if not skinned or len({a.name for _, a in skinned}) != 1:
+        raise RuntimeError(f"expected skinned meshes on one armature, got {[(o.name, o.type) for o in objects]}")
+    # one mesh per part: the skin ("Head") is the main one; the others are reported by name
+    heads = [pair for pair in skinned if pair[0].name.split(".")[0] == "Head"]
+    mesh_obj, arm = heads[0] if heads else max(skinned, key=lambda pair: len(pair[0].data.vertices))
     scene = bpy.context.scene
     keys = mesh_obj.data.shape_keys
     actions = []
@@ -232,8 +234,37 @@ def check(path: Path, jaw_angle: float, frames: list[int] | None = None) -> dict
     if frames:
         report["rest_points"] = _rest_points(mesh_obj)
         report["frame_points"] = _frame_points(mesh_obj, frames, first_frame)
+    report["parts"] = {
+        o.name.split(".")[0]: {
+            "n_vertices": len(o.data.vertices),
+            "n_faces": len(o.data.polygons),
+            "materials": [m["name"] for m in _materials(o)],
+            "n_shape_keys": len(o.data.shape_keys.key_blocks) - 1 if o.data.shape_keys else 0,
+            "vertex_groups": [g.name for g in o.vertex_groups],
+        }
+        for o, _ in skinned
+    }
+    report["eye_test"] = {o.name.split(".")[0]: _bone_test(arm, o, "left_eye", 0.3) for o, _ in skinned}
     report["jaw_test"] = _jaw_test(arm, mesh_obj, jaw_angle)
     return report
+
+
+def _bone_test(arm: bpy.types.Object, mesh_obj: bpy.types.Object, bone: str, angle: float) -> float:
+    """Largest displacement (m) of ``mesh_obj``'s evaluated points when ``bone`` turns by ``angle`` about its X."""
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="POSE")
+    for pb in arm.pose.bones:
+        pb.rotation_mode = "XYZ"
+        pb.rotation_euler = (0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    before = _evaluated_points(mesh_obj)
+    arm.pose.bones[bone].rotation_euler = (angle, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    after = _evaluated_points(mesh_obj)
+    arm.pose.bones[bone].rotation_euler = (0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return float(np.linalg.norm(after - before, axis=1).max())
 
 
 def main(argv: list[str]) -> int:

@@ -20,7 +20,7 @@ import pytest
 from exporters.gltf import export_glb
 from exporters.usd import export_usd
 from pipeline.animation.sequence import FlameSequence
-from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset
+from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, split_parts
 from pipeline.geometry.skinning import skin_lod
 from pipeline.head_asset import head_asset
 from pipeline.model.head_model import load_head_model
@@ -76,13 +76,30 @@ def test_blender_sees_the_five_bones_and_their_vertex_groups(static_import):
     bones = {b["name"]: b["parent"] for b in report["bones"]}
     expected = {n: (JOINT_NAMES[p] if p >= 0 else None) for n, p in zip(JOINT_NAMES, JOINT_PARENTS, strict=True)}
     assert bones == expected
-    assert sorted(report["vertex_groups"]) == sorted(JOINT_NAMES)
+    groups = {g for part in report["parts"].values() for g in part["vertex_groups"]}
+    assert groups == set(JOINT_NAMES)
     assert report["armature_modifier"], "the mesh is deformed by the imported armature"
+
+
+def skin_part(asset: AvatarAsset):
+    """The skin part of lod0 (what Blender imports as the ``Head`` object)."""
+    return next(p for p in split_parts(asset.lods[0]) if p.part == "skin")
+
+
+def test_every_part_is_its_own_object_and_the_eyes_turn_with_their_joint(static_import):
+    asset, report = static_import
+    parts = report["parts"]
+    assert set(parts) == {"Head", "LeftEye", "RightEye"}
+    assert parts["Head"]["materials"] == ["Skin"] and parts["LeftEye"]["materials"] == ["Eyes"]
+    assert sum(p["n_faces"] for p in parts.values()) == asset.lods[0].n_faces
+    eyes = report["eye_test"]
+    assert eyes["LeftEye"] > 0.002  # a 0.3 rad turn swings the eyeball's front by millimetres
+    assert eyes["RightEye"] < 1e-6 and eyes["Head"] < 1e-6
 
 
 def test_every_blendshape_is_a_shape_key_with_a_unit_slider(static_import):
     asset, report = static_import
-    lod = asset.lods[0]
+    lod = skin_part(asset).mesh
     expected = [name for shape in lod.blendshapes for name in split_names(shape)]
     keys = [k for k in report["shape_keys"] if k["name"] != report["basis"]]
     assert [k["name"] for k in keys] == expected
@@ -133,10 +150,12 @@ def test_animated_usd_plays_in_blender_as_the_reference_deformation(tmp_path):
 def reference_deviation(report: dict, asset: AvatarAsset, sequence: FlameSequence, frames: list[int]) -> float:
     """Largest distance (m) between Blender's evaluated points and the pipeline's own LBS."""
     lod = asset.lods[0]
+    skin = skin_part(asset).source_points  # Blender's Head object is the skin part
     rest = np.asarray(report["rest_points"])
-    dist = np.linalg.norm(rest[:, None, :] - lod.points[None].astype(np.float64), axis=2)
-    src = np.argmin(dist, axis=1)  # Blender vertex -> asset point (glTF splits seams)
-    assert dist[np.arange(len(rest)), src].max() < 1e-6
+    dist = np.linalg.norm(rest[:, None, :] - lod.points[skin][None].astype(np.float64), axis=2)
+    nearest = np.argmin(dist, axis=1)
+    src = skin[nearest]  # Blender vertex -> asset point (glTF splits seams)
+    assert dist[np.arange(len(rest)), nearest].max() < 1e-6
     worst = 0.0
     for f in frames:
         got = np.asarray(report["frame_points"][str(f)])
@@ -153,10 +172,12 @@ def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(t
     frames = [0, 4, 9]
     report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
     assert {b["name"] for b in report["bones"]} == set(JOINT_NAMES)
-    assert sorted(report["vertex_groups"]) == sorted(JOINT_NAMES)
+    assert {g for part in report["parts"].values() for g in part["vertex_groups"]} == set(JOINT_NAMES)
     keys = [k["name"] for k in report["shape_keys"] if k["name"] != report["basis"]]
-    lod = asset.lods[0]
+    lod = skin_part(asset).mesh
     assert keys == [n for s in lod.blendshapes for n in split_names(s)]
+    assert set(report["parts"]) == {"Head", "LeftEye", "RightEye"}
+    assert report["eye_test"]["LeftEye"] > 0.002 and report["eye_test"]["Head"] < 1e-6
     (material,) = report["materials"]
     spaces = {img["role"]: img["colorspace"] for img in material["images"] if img["loaded"]}
     assert spaces == {"base_color": "sRGB", "normal": "Non-Color"}

@@ -1,0 +1,145 @@
+"""Split an extracted surface into the avatar's parts: skin, eyeballs, hair, clothing.
+
+The implicit surface is one shell (skin, hair and clothing are a union in the training scans).
+With a model that has a part head (`pipeline.model.ganhead.GANHead.part_logits`):
+
+1. every vertex of the head component is labelled by the part head at D(x, β) and every face
+   takes the majority of its corners; islands smaller than ``min_island`` faces join the part
+   around them, so the border between skin and hair is one clean line;
+2. the skin inside each eyeball's sphere (the lid opening's cap and the bulge of the eyeball)
+   is cut away, and an explicit eyeball, a UV sphere with its pole on the gaze axis, takes its
+   place; the fields skin it rigidly to its eye joint and paint its iris
+   (`pipeline.build.fields.Eyeball`).
+
+Everything is in the model frame (canonical-with-β space), like the `Surface` it works on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+from pipeline.asset import AVATAR_PARTS
+from pipeline.build.fields import AvatarFields, Eyeball
+from pipeline.geometry.extract import Surface, compact, is_watertight
+
+EYE_GAP_M = 0.0006  # skin closer than this to an eyeball's sphere is cut away, metres
+EYE_RINGS, EYE_SEGMENTS = 48, 96  # eyeball sphere resolution (pole to pole, around)
+MIN_ISLAND_FRACTION = 0.002  # part islands smaller than this share of the faces join their neighbours
+SKIN, LEFT_EYE, RIGHT_EYE = 0, 1, 2
+
+
+def eyeball_mesh(eye: Eyeball, rings: int = EYE_RINGS, segments: int = EYE_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """A closed UV sphere around ``eye.centre`` with a pole on +Z (the gaze), outward-facing.
+
+    Returns:
+        (V, 3) float64 points (model frame) and (F, 3) int64 faces, counter-clockwise from outside.
+    """
+    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]  # from the front pole back
+    phi = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    ring = np.stack(
+        [
+            np.sin(theta)[:, None] * np.cos(phi)[None],
+            np.sin(theta)[:, None] * np.sin(phi)[None],
+            np.cos(theta)[:, None] * np.ones_like(phi)[None],
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
+    unit = np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]])
+    points = eye.centre + eye.radius * unit
+    faces = []
+    nxt = np.roll(np.arange(segments), -1)
+    first = 1 + np.arange(segments)
+    faces.append(np.stack([np.zeros(segments, np.int64), first, 1 + nxt], axis=1))
+    for r in range(rings - 2):
+        a = 1 + r * segments + np.arange(segments)
+        b = 1 + r * segments + nxt
+        c, d = a + segments, b + segments
+        faces.append(np.stack([a, c, d], axis=1))
+        faces.append(np.stack([a, d, b], axis=1))
+    last = 1 + (rings - 2) * segments
+    back = len(unit) - 1
+    faces.append(np.stack([last + np.arange(segments), np.full(segments, back), last + nxt], axis=1))
+    return points, np.concatenate(faces).astype(np.int64)
+
+
+def smooth_face_labels(faces: np.ndarray, labels: np.ndarray, n_points: int, min_island: int) -> np.ndarray:
+    """Face labels with islands (connected faces of one label) under ``min_island`` faces relabelled.
+
+    An island takes the most common label among the faces that share a vertex with it.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(faces, np.int64)
+    n_f = len(f)
+    if n_f == 0:
+        return labels
+    incidence = sparse.csr_matrix((np.ones(3 * n_f), (np.repeat(np.arange(n_f), 3), f.reshape(-1))), (n_f, n_points))
+    adjacency = (incidence @ incidence.T).tocoo()
+    out = labels.copy()
+    for _ in range(3):
+        same = out[adjacency.row] == out[adjacency.col]
+        graph = sparse.coo_matrix((np.ones(same.sum()), (adjacency.row[same], adjacency.col[same])), (n_f, n_f))
+        _, comp = connected_components(graph, directed=False)
+        sizes = np.bincount(comp)
+        small = sizes[comp] < min_island
+        if not small.any():
+            break
+        n_labels = int(out.max()) + 1
+        votes = sparse.csr_matrix((np.ones(len(adjacency.row)), (adjacency.row, out[adjacency.col])), (n_f, n_labels))
+        votes = votes.toarray()
+        votes[np.arange(n_f), out] = 0.0  # a small island looks at the labels around it
+        neighbour = np.argmax(votes, axis=1)
+        has = votes.max(axis=1) > 0
+        out = np.where(small & has, neighbour, out)
+    return out
+
+
+def compose_parts(surface: Surface, fields: AvatarFields) -> Surface:
+    """The surface as the avatar's parts (see the module docstring); unchanged without a part head.
+
+    Returns:
+        A `Surface` whose ``part_names`` are the parts present, in `AVATAR_PARTS` order (skin first).
+    """
+    if fields.parts is None or surface.faces.shape[0] == 0:
+        return surface
+    head = np.nonzero(surface.part_ids == 0)[0]  # implicit eye components give way to explicit eyeballs
+    points = np.asarray(surface.points, np.float64)
+    faces = np.asarray(surface.faces, np.int64)[head]
+    centroids = points[faces].mean(axis=1)
+    keep = np.ones(len(faces), bool)
+    gap = EYE_GAP_M * fields.frame.scale
+    for eye in fields.eyeballs:
+        keep &= np.linalg.norm(centroids - eye.centre, axis=1) > eye.radius + gap
+    faces = faces[keep]
+    used = np.unique(faces)
+    vertex_labels = np.zeros(len(points), np.int64)
+    vertex_labels[used] = fields.parts(points[used].astype(np.float32))
+    vertex_labels[(vertex_labels == LEFT_EYE) | (vertex_labels == RIGHT_EYE)] = SKIN
+    corner = vertex_labels[faces]
+    votes = np.stack([(corner == k).sum(axis=1) for k in range(len(AVATAR_PARTS))], axis=1)
+    labels = np.argmax(votes, axis=1)
+    labels = smooth_face_labels(faces, labels, len(points), max(1, int(MIN_ISLAND_FRACTION * len(faces))))
+    all_points, all_faces, all_labels = [points], [faces], [labels]
+    offset = len(points)
+    for eye in fields.eyeballs:
+        p, f = eyeball_mesh(eye)
+        all_points.append(p)
+        all_faces.append(f + offset)
+        all_labels.append(np.full(len(f), AVATAR_PARTS.index(eye.part)))
+        offset += len(p)
+    merged_faces = np.concatenate(all_faces)
+    merged_labels = np.concatenate(all_labels)
+    pts, fcs = compact(np.concatenate(all_points), merged_faces)
+    present = [k for k in range(len(AVATAR_PARTS)) if (merged_labels == k).any() or k == SKIN]
+    index = {k: i for i, k in enumerate(present)}
+    return Surface(
+        points=pts.astype(np.float32),
+        faces=fcs,
+        part_ids=np.array([index[int(k)] for k in merged_labels], np.int32),
+        part_names=tuple(AVATAR_PARTS[k] for k in present),
+        watertight=is_watertight(fcs),
+        n_evaluations=surface.n_evaluations,
+        n_dense=surface.n_dense,
+        grid=surface.grid,
+    )
