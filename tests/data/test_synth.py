@@ -120,7 +120,13 @@ def test_obj_format_has_a_texture_that_loads(model, tmp_path):
     settings = SynthSettings(1, 1, seed=5, resolution=40, fmt="obj", families=("short",), texture_size=128)
     synth_dataset(out, settings, model)
     folder = out / "001_01"
-    assert {p.name for p in folder.iterdir()} == {"001_01.obj", "001_01.mtl", "001_01.png", "001_01_flame.npz", "001_01_parts.npz"}
+    assert {p.name for p in folder.iterdir()} == {
+        "001_01.obj",
+        "001_01.mtl",
+        "001_01.png",
+        "001_01_flame.npz",
+        "001_01_parts.npz",
+    }
     scan = load_scan(folder / "001_01.obj", folder / "001_01_flame.npz")
     assert scan.texture is not None and scan.texture.shape == (128, 128, 3) and scan.uvs is not None
     assert scan.texture.std() > 0.02
