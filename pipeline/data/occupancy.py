@@ -4,7 +4,7 @@ A point is inside when its generalized winding number w with respect to the tria
 above 0.5 (`WINDING_THRESHOLD`). Unlike ray parity, the winding number stays meaningful for
 meshes with holes (an open neck), overlapping or self-intersecting parts (a hair shell pushed
 through the scalp) and inconsistent components: w is 1 inside a closed surface, 0 outside and
-≈ the covered solid angle / 4π next to a hole (reference/headmodel-and-data.md §5).
+≈ the covered solid angle / 4π next to a hole (docs/data.md §4).
 
 Evaluation uses libigl's Barnes-Hut fast winding number over a cached BVH
 (``igl.FastWindingNumberBVH``), queried in chunks so memory stays bounded for any point count.

@@ -2,7 +2,7 @@
 
 For every scan of a dataset (`pipeline.data.scans.list_dataset`) that has FLAME parameters, in
 the model frame (metres, Y up, face +Z; the scan's own posed space, like GANHead's
-``occupancy.npz`` / ``surface.npz`` after its scan normalisation, reference §7):
+``occupancy.npz`` / ``surface.npz`` after its scan normalisation, docs/data.md §2):
 
 - **occupancy samples**: N near-surface points (area-uniform on the scan + N(0, σ²) noise with
   σ = 1 % of the fitted head's size, the longest bbox side of v(β, ψ, θ)) followed by N uniform

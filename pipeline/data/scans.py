@@ -31,7 +31,7 @@ other machines).
 Normalisation into the model frame (metres, Y up, face towards +Z, subject's left +X, origin at
 the head model's root joint), recorded as `Normalization` (``v = scale · R · p + translation``)
 so results map back to the scan's own frame and units:
-    1. FaceVerse layout only: GANHead's steps (reference §7.1) first: flip y and z (R = diag(1, −1, −1))
+    1. FaceVerse layout only: GANHead's steps (docs/data.md §2.1) first: flip y and z (R = diag(1, −1, −1))
        and subtract the z mid-range. FLAME parameters of that layout refer to this frame.
     2. With FLAME parameters: invert ``p_scan = scale · v + transl``, i.e. ``v = (p − transl) / scale``.
     3. Without (unfitted scans): detect the unit from the longest bbox side L: the one factor of

@@ -24,7 +24,7 @@ Per scan of a dataset folder (either layout of `pipeline.data.scans.list_dataset
    nearest vertex of the posed fit (a): a scan vertex is in the face region when its nearest fitted
    vertex is and lies within `FACE_GATE_M` (1 cm, model metres, times s) of it, so hair over the
    forehead, the neck and the shoulders never count. Both columns use the same region.
-5. **Metrics** (`pipeline.geometry.metrics.compare_regions`, reference §6): normalised by the
+5. **Metrics** (`pipeline.geometry.metrics.compare_regions`, docs/data.md §7): normalised by the
    scan's bbox, cropped 0.02 above its bust cut, ``points`` samples per surface (seeds 0 and 1),
    Chamfer ×10², F-score at 0.05 and 0.01, colour distance, for the full avatar and the face region.
 
@@ -737,7 +737,7 @@ def markdown_table(doc: dict[str, Any]) -> str:
         f"GANHead fit {settings['fit']['steps_geometry']} + {settings['fit']['steps_appearance']} steps, "
         f"mesh grid {settings['resolution']}³.",
         "",
-        "Definitions (reference headmodel-and-data.md §6): both meshes are normalised by the scan's bbox "
+        "Definitions (docs/data.md §7): both meshes are normalised by the scan's bbox "
         "(centre, longest side = 1) and cropped 0.02 above the scan's bust cut. Chamfer: ½ (mean P→S + mean S→P) "
         "of L2 nearest-neighbour distances, ×10². F@τ: F-score (%) with precision/recall at τ = 0.05 and 0.01 "
         "normalised units. Colour: mean absolute RGB error per channel in [0, 1] between nearest neighbours, both "

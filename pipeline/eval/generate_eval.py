@@ -3,7 +3,7 @@
 ``count`` avatars are sampled from a trained checkpoint (`pipeline.model.sampling.sample_codes`,
 seed ``seed``, ``truncation``) and extracted in the neutral canonical space
 (`pipeline.model.extract_quick.extract_quick`, β = 0, canonical pose: jaw 0.2 rad, ψ = 0), in the
-head model's metres. Every distance below uses `pipeline.geometry.metrics` (reference §6: GT-bbox
+head model's metres. Every distance below uses `pipeline.geometry.metrics` (docs/data.md §7: GT-bbox
 normalisation, crop 0.02 above the GT's bust cut, ``points`` samples per surface).
 
 - **Diversity**: over all pairs i < j, the symmetric pair Chamfer ½·(CD(i as GT, j) + CD(j as GT, i))

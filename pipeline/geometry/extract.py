@@ -2,7 +2,7 @@
 
 The occupancy enters as a callable ``occupancy(points) -> logits``: points (N, 3) float32 in the
 **model frame** (`pipeline.model.deformer.ModelFrame`, FLAME ×6, canonical-with-β space), logits
-(N,) float, positive inside, iso-level 0 (reference/ganhead-architecture.md §8.1). Nothing here
+(N,) float, positive inside, iso-level 0 (docs/model.md §6.1). Nothing here
 imports torch.
 
 MISE (multiresolution iso-surface extraction): the final lattice has ``resolution + 1`` points
@@ -82,7 +82,7 @@ def grid_around(points: np.ndarray, resolution: int, margin: float = 1.1) -> Gri
         points: (N, 3) float points to enclose (e.g. the subject's canonical FLAME vertices),
             model frame.
         resolution: cells per axis.
-        margin: cube side / largest extent (reference §8.1: 1.1).
+        margin: cube side / largest extent (docs/model.md §6.1: 1.1).
 
     Returns:
         The `Grid`.

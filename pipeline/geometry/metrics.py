@@ -1,4 +1,4 @@
-"""Surface metrics between a ground-truth mesh S and a predicted mesh P (reference headmodel-and-data.md §6).
+"""Surface metrics between a ground-truth mesh S and a predicted mesh P (docs/data.md §7).
 
 Pure numpy/scipy (trimesh only for its area-uniform sampler); no I/O, no torch. Both meshes must
 be in the same frame (any similarity frame works: everything is measured after step 1).

@@ -3,7 +3,7 @@
 The bases enter as a callable ``bases(points) -> (W, E, P)``: points (N, 3) float32 in the
 **model frame** (canonical-with-β, FLAME ×6; the callable applies C(D(x, β))), W (N, 5) LBS
 weights, E (N, 3, 50) expression bases and P (N, 36, 3) pose-corrective bases in model-frame
-units per coefficient (reference/ganhead-architecture.md §2.6, §3.1). Everything returned here is
+units per coefficient (docs/model.md §2.6, §3.1). Everything returned here is
 in the **asset frame** (metres, Y up, face +Z): offsets are divided by the frame scale (6).
 
 Conventions (those of `pipeline.geometry.skinning`, which the exporters and the validator check):

@@ -1,4 +1,4 @@
-"""Batched "good Broyden" root finding with per-point freezing (reference §3.2).
+"""Batched "good Broyden" root finding with per-point freezing (docs/model.md §3.2).
 
 Each of M independent problems g_m(x) = 0 (x ∈ R^D) keeps its own inverse-Jacobian estimate.
 A problem is frozen once its best residual norm falls below ``cvg_thresh`` (converged) or its

@@ -68,7 +68,7 @@ LANDMARK_ORDER = (
 N_SHAPE, N_SHAPE_SLOT, N_EXPR, N_EXPR_SLOT, N_POSE_FEATURES = 100, 300, 50, 100, 36
 JAW_FEATURE = 9  # first pose-feature column of the jaw (joint 2): features are (R - I) of joints 1..4
 
-# ARKit's 52 blendshapes, in the project's fixed order (reference/usd-ecosystem.md section 3).
+# ARKit's 52 blendshapes, in the project's fixed order (docs/usd-gltf.md §5).
 ARKIT_NAMES = (
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft", "eyeSquintLeft",
     "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",

@@ -1,6 +1,6 @@
 """GANHead's deformer: learned forward skinning and its inversion by root finding.
 
-Frames (reference/ganhead-architecture.md §4.1, §4.5):
+Frames (docs/model.md §4.1, §4.4; docs/architecture.md §5):
 - **metres**: the head model's frame (Y up, face towards +Z);
 - **model frame**: ``x = MODEL_SCALE · (x_metres − origin)``, GANHead's FLAME ×6, centred on the
   template's bounding box so the head fills the generator's [−1, 1]³ (GANHead centres z only,
@@ -9,10 +9,10 @@ Frames (reference/ganhead-architecture.md §4.1, §4.5):
   ψ = 0); **neutral** points x_n = x_c + D(x_c, β), where G, N, T and C live;
 - **deformed** points x_d: the subject posed with (θ, ψ).
 
-Forward map (§3.1), with W, E, P = C(x_n) and A_c, A the canonical and target bone transforms:
+Forward map (docs/model.md §3.1), with W, E, P = C(x_n) and A_c, A the canonical and target bone transforms:
 ``x_d = (Σ W_j A_j) · ((Σ W_j A_c,j)⁻¹ x_c + E ψ + Pᵀ (f(θ) − f(θ_c)))``; it is the identity in the
 canonical pose with ψ = 0. Deformed-space queries invert it by Broyden from the 5 bone-wise
-initial guesses x_i = A_c,i A_i⁻¹ x_d (§3.2), keep the max-occupancy converged candidate, and get
+initial guesses x_i = A_c,i A_i⁻¹ x_d (docs/model.md §3.2), keep the max-occupancy converged candidate, and get
 gradients by implicit differentiation: x_c = x* − J⁻¹(x*) · (f(x*) − sg f(x*) − (x_d − sg x_d)).
 Every function here expects model-frame points.
 """
@@ -33,7 +33,7 @@ from pipeline.model.head_model import HeadModel
 from pipeline.model.networks import Bases, BasesNetwork, DeshapeNetwork
 from pipeline.model.presets import N_BETAS, N_EXPRESSION, POSE_DIM, Preset, RootFindingSpec
 
-MODEL_SCALE = 6.0  # GANHead multiplies FLAME geometry by 6 (reference §4.1)
+MODEL_SCALE = 6.0  # GANHead multiplies FLAME geometry by 6 (docs/model.md §4.1)
 VAL_PAD = -1000.0  # occupancy logit given to candidates without a converged root
 
 OccupancyFn = Callable[[torch.Tensor], torch.Tensor]
@@ -158,7 +158,7 @@ class RootChoice:
 
 
 def select_max_occupancy(x_c: torch.Tensor, converged: torch.Tensor, logits: torch.Tensor) -> RootChoice:
-    """Keep, per point, the converged candidate of highest occupancy (reference §3.2).
+    """Keep, per point, the converged candidate of highest occupancy (docs/model.md §3.2).
 
     Args:
         x_c: (B, N, I, 3) candidates.
@@ -315,7 +315,7 @@ class Deformer(nn.Module):
     def deform_normals(self, normals: torch.Tensor, weights: torch.Tensor, subject: Subject) -> torch.Tensor:
         """Skin canonical normals: n_d ∝ (R_d R_c⁻¹)⁻ᵀ n with blended rotations R = Σ W_j A_j[:3, :3].
 
-        Unlike the reference (§3.3, §10.3 item 7) this also undoes the canonical jaw rotation;
+        Unlike the reference (docs/model.md §3.4, §9.5) this also undoes the canonical jaw rotation;
         the correctives' derivatives are still ignored.
 
         Args:

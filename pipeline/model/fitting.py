@@ -1,6 +1,6 @@
 """Raw-scan fitting (paper eq. 16): auto-decoder inversion of a trained GANHead.
 
-The upstream repository releases no fitting code (reference/ganhead-architecture.md §5.6); this
+The upstream repository releases no fitting code (docs/model.md §5.6); this
 follows the paper's description: the networks stay frozen, new codes z_shape, z_detail, z_color
 are optimised against the scan's prepared samples, and the FLAME-layout parameters β, θ, ψ start
 from the scan's fit (``<id>_flame.npz``) and are refined with them.

@@ -1,6 +1,6 @@
 """FLAME-compatible linear blend skinning in torch: batched and differentiable.
 
-Implements FLAME's forward model exactly (reference/ganhead-architecture.md §6.3):
+Implements FLAME's forward model exactly (docs/model.md §4.5):
 shape and expression blendshapes, joint regression J(β, ψ), Rodrigues, the 36-d pose feature
 (R − I of the 4 non-root joints), pose correctives, the kinematic chain and skinning. Works for
 any vertex count. Geometry in metres, Y up, face towards +Z (the head model's frame).

@@ -4,7 +4,7 @@ A trainer, sampler or fitter uses named methods, not ``forward``. Frames: every 
 in the model frame (`pipeline.model.deformer.ModelFrame`, FLAME ×6); ``x_c`` are canonical-with-β
 points, ``x_n`` neutral points (x_c + D(x_c, β)), ``x_d`` deformed points. Per-subject tensors
 have a leading batch B; point tensors are (B, N, 3). Codes are auto-decoded: one zero-initialised
-embedding row per training scan (reference §2.8).
+embedding row per training scan (docs/model.md §2.8).
 
 The state dict holds only learned weights and codes; FLAME's arrays come from the `HeadModel`
 given at construction (its sha256 is `head_model_sha256`).
@@ -207,7 +207,7 @@ class GANHead(nn.Module):
 
     @torch.no_grad()
     def sample_codes(self, count: int, generator: torch.Generator, std_scale: float = 1.0) -> LatentCodes:
-        """New codes from a per-dimension Gaussian fitted to each trained table (reference §5.5).
+        """New codes from a per-dimension Gaussian fitted to each trained table (docs/model.md §5.5).
 
         Each table gets its own standard-normal draw (shape, then detail, then colour, from
         ``generator``): unlike upstream, z_color is independent of z_detail. The std is the

@@ -1,4 +1,4 @@
-"""The 3D style-based feature-volume generator of G (reference/ganhead-architecture.md §2.2).
+"""The 3D style-based feature-volume generator of G (docs/model.md §2.2).
 
 z_shape modulates a learned constant volume only through AdaIN styles: a constant
 (1, C0, D0, H0, W0) → AdaIN(style of z) → leaky ReLU → ``n_blocks`` × [trilinear upsample ×2,

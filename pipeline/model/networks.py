@@ -1,6 +1,6 @@
 """GANHead's implicit MLPs: the shared block and the five fields G, N, T, D, C.
 
-Everything here follows reference/ganhead-architecture.md §2.1-2.7. Points are in the model
+Everything here follows docs/model.md §2.1-2.7. Points are in the model
 frame (FLAME ×6 about the template's centre, see `pipeline.model.deformer.ModelFrame`); G, N, T
 and C take **neutral** canonical points x_n (β removed by D), D takes canonical-with-β points x_c.
 Point tensors are ``(..., 3)``; conditions are ``(..., c)`` tensors that broadcast against the

@@ -1,10 +1,10 @@
 """Network sizes of the GANHead model: the ``paper`` preset and a ``small`` one for 2 CPU cores.
 
-``paper`` follows the official configs layer for layer (reference/ganhead-architecture.md §2, §9),
-with the upstream bug of §10.3 item 1 fixed: the colour network's latent is ``dim_color + 65``.
+``paper`` follows the official configs layer for layer (docs/model.md §2, §5.7),
+with the upstream bug of docs/model.md §9.1 fixed: the colour network's latent is ``dim_color + 65``.
 ``small`` keeps every structural choice (PE, skips, feature taps, the bases head, the AdaIN
 generator) and shrinks widths, code sizes and the feature volume, and uses ReLU / SiLU instead of
-Softplus(β=100), which measured 4-5x slower on CPU (reference §12).
+Softplus(β=100), which measured 4-5x slower on CPU (docs/model.md §7.3).
 
 A preset is plain data: `pipeline.model.networks`, `pipeline.model.generator` and
 `pipeline.model.deformer` build modules from it; ``dataclasses.replace`` derives variants.
@@ -76,7 +76,7 @@ class MLPSpec:
 
 @dataclass(frozen=True)
 class GeneratorSpec:
-    """The 3D style-based feature-volume generator (reference §2.2).
+    """The 3D style-based feature-volume generator (docs/model.md §2.2).
 
     Attributes:
         base_channels: channels of the learned constant (and of the first AdaIN).
@@ -117,7 +117,7 @@ class GeneratorSpec:
 
 @dataclass(frozen=True)
 class RootFindingSpec:
-    """Broyden correspondence search (reference §3.2).
+    """Broyden correspondence search (docs/model.md §3.2).
 
     Attributes:
         max_steps: Broyden steps in stage 1 (50 in the paper).

@@ -1,8 +1,8 @@
 """New avatars from a trained GANHead: per-dimension Gaussian codes and code interpolation.
 
-Sampling follows reference/ganhead-architecture.md §5.5: a Gaussian per code dimension, fitted to
+Sampling follows docs/model.md §5.5: a Gaussian per code dimension, fitted to
 the trained embedding table (mean and population std over its rows), scaled by a diversity /
-truncation factor ``t``: ``z = mean + t · std · ε``. Unlike upstream (§10.3 item 2), each table
+truncation factor ``t``: ``z = mean + t · std · ε``. Unlike upstream (docs/model.md §9.2), each table
 (z_shape, z_detail, z_color) gets its own draw ``ε``, so colour is independent of detail.
 
 Determinism: avatar ``i`` of a batch with seed ``S`` draws from a CPU generator seeded by

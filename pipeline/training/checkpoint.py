@@ -7,7 +7,7 @@ A checkpoint is one ``.safetensors`` file. Tensors, by prefix:
 - ``optim/<index>/<key>``: the optimiser's per-parameter state (Adam: ``step``, ``exp_avg``,
   ``exp_avg_sq``), ``<index>`` into the ordered parameter names recorded in the metadata;
 - ``stats/<table>/mean`` and ``stats/<table>/std``: the per-dimension code statistics that
-  sampling draws from (reference/ganhead-architecture.md §5.5);
+  sampling draws from (docs/model.md §5.5);
 - ``rng/torch``: the torch CPU generator state (uint8).
 
 Everything else is JSON in the safetensors metadata under ``"ganhead"``: the format version, the

@@ -1,4 +1,4 @@
-"""The prepared training cache, read for GANHead's two stages (reference/ganhead-architecture.md §5.1).
+"""The prepared training cache, read for GANHead's two stages (docs/model.md §5.1).
 
 Input: the folder written by ``ganhead data prepare`` (`pipeline.data.prepare`): ``index.json``
 and one ``<id>.npz`` per scan, in the head model's metric frame. Points are mapped to the model
@@ -62,7 +62,7 @@ PARAM_KEYS = ("betas", "expression", "pose")
 
 @dataclass(frozen=True)
 class SamplingSpec:
-    """How many points a step draws per scan (reference §5.1).
+    """How many points a step draws per scan (docs/model.md §5.1).
 
     Attributes:
         near: stage-1 points from the near-surface half.

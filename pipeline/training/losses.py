@@ -1,4 +1,4 @@
-"""GANHead's two training objectives (reference/ganhead-architecture.md §5.2, §5.4).
+"""GANHead's two training objectives (docs/model.md §5.2, §5.4).
 
 Stage 1 (G, generator, C, D, z_shape), with the reference's weights:
 
@@ -10,7 +10,7 @@ Stage 1 (G, generator, C, D, z_shape), with the reference's weights:
   correspondence (detached) against the W (5), P (36×3) and E (3×50) of the head-model vertex
   nearest the point (from the prepared cache), for points closer than GANHead's radius;
   ``(100 ΣSE(E) + 100 ΣSE(P) + 0.2 ΣSE(W)) / n_kept``. The reference searches the nearest
-  vertex of the shaped FLAME from the *predicted* neutral point (§10.3 item 6); the cache's
+  vertex of the shaped FLAME from the *predicted* neutral point (docs/model.md §9.3); the cache's
   correspondence is found in the scan's own pose, which does not depend on the prediction.
 - ``flame_template``: the same pseudo-GT sum at the neutral canonical template's own vertices (C at
   v_c(0) against each vertex's W, P, E), weight 1. Not in the reference, which reaches those
@@ -22,7 +22,7 @@ Stage 1 (G, generator, C, D, z_shape), with the reference's weights:
 - ``deshape``: λ_disp = 10 on MSE(D(v_c(β), β), v_c(0)) over all canonical head-model vertices.
 - first epoch only (``bootstrap``): ``bone_occ`` (λ = 1), BCE(target inside) at 5 jittered points
   on each of the 4 non-root bones of the subject's canonical-with-β skeleton, queried through D
-  with the same β (the reference builds them from β = 0 joints, §10.3 item 16); ``bone_w``
+  with the same β (the reference builds them from β = 0 joints, docs/model.md §9.4); ``bone_w``
   (λ = 10), MSE of C's W at the 5 neutral joints (one-hot on themselves) and at the 4 child
   joints (one-hot on their parent).
 
@@ -53,7 +53,7 @@ BONE_JITTER = 0.1
 
 @dataclass(frozen=True)
 class Stage1Weights:
-    """λ of each stage-1 term (reference §5.2, §9)."""
+    """λ of each stage-1 term (docs/model.md §5.2, §5.7)."""
 
     occupancy: float = 1.0
     flame: float = 1.0
@@ -71,7 +71,7 @@ class Stage1Weights:
 
 @dataclass(frozen=True)
 class Stage2Weights:
-    """λ of each stage-2 term (reference §5.4, §9)."""
+    """λ of each stage-2 term (docs/model.md §5.4, §5.7)."""
 
     normal: float = 1.0
     color: float = 1.0

@@ -1,6 +1,6 @@
 """GANHead's two training stages: Adam, gradient clipping, auto-decoder codes, exact resume.
 
-Reference: reference/ganhead-architecture.md §5 (and §9 for the values).
+Reference: docs/model.md §5 (the values: docs/model.md §5.7).
 
 - Stage 1 optimises the feature generator, G's MLP, D, C and z_shape with Adam (lr 1e-3, betas
   (0.9, 0.999)) on `pipeline.training.losses.stage1_losses`; the bone losses run during the

@@ -1,4 +1,4 @@
-"""The surface metrics on shapes whose values are known analytically (reference headmodel-and-data.md §6)."""
+"""The surface metrics on shapes whose values are known analytically (docs/data.md §7)."""
 
 from __future__ import annotations
 

@@ -42,7 +42,7 @@ def _weight_normed(sizes: list[tuple[int, int]]) -> int:
 
 
 def test_paper_layer_sizes_follow_the_reference(paper):
-    """§2.3-2.7 layer tables, with T's latent fixed to n_c + 65 = 321 (so 39 + 321 + 485 = 845)."""
+    """docs/model.md §2.3-2.7 layer tables, with T's latent fixed to n_c + 65 = 321 (so 39 + 321 + 485 = 845)."""
     assert paper.occupancy_net.mlp.layer_sizes == [(91, 256), (256, 256), (256, 256), (256, 229), (256, 1)]
     assert paper.normal_net.mlp.layer_sizes == [
         (396, 256), (256, 256), (256, 256), (256, 217), (256, 256), (256, 256), (256, 256), (256, 256), (256, 3),
@@ -210,7 +210,7 @@ def test_volume_lookup_axes_and_style_modulation(head):
 
 
 def test_sampled_color_code_is_independent_of_detail_code(head):
-    """Upstream reused the scaled z_detail for z_color (§5.5); each table must get its own draw."""
+    """Upstream reused the scaled z_detail for z_color (docs/model.md §5.5); each table must get its own draw."""
     preset = dataclasses.replace(SMALL, dim_detail=32, dim_color=48)  # unequal sizes must work
     model = GANHead(preset, 10, head)
     with torch.no_grad():
