@@ -3,8 +3,8 @@
 Scans every tracked text file (``git ls-files``, plus ``docs/*.md`` so a new note is checked before
 it is committed), skipping binary files and this file.
 
-- **Outside pointers**: ``../shared``, ``/work/shared``, ``reference §…``, ``reference/…`` (unless
-  ``docs/``-relative) and the names of the notes that live outside the repository.
+- **Outside pointers**: ``../shared``, ``/work/shared``, ``reference §…``, a ``reference/…`` folder (not
+  inside a ``docs/`` or URL path) and the names of the notes that live outside the repository.
 - **Citations**: every ``docs/<name>.md §N`` (also ``§N, §M``, ``§N-M``) must name an existing doc
   whose headings (``## N. …``, ``### N.M …``) contain each section N; outside ``docs/`` a ``§`` must
   belong to such a citation, and inside a doc a bare ``§N`` must be one of that doc's own sections.
@@ -28,7 +28,8 @@ OUTSIDE = re.compile(
     r"\.\./shared"
     r"|/work/shared"
     r"|\breference\s*§"
-    r"|(?<!docs/)\breference/"
+    r"|shared/reference/"
+    r"|(?<![\w/.-])reference/"
     r"|\breference\s+[\w.-]+\.md\b"
     rf"|(?<![\w-])(?<!docs/){_OUTSIDE_NOTES}",
     re.IGNORECASE,
@@ -152,6 +153,7 @@ def test_every_doc_has_numbered_sections() -> None:
         "read /work/shared/reference/usd-ecosystem.md",
         "the ARKit list of usd-ecosystem.md",
         "as shared/DESIGN.md says",
+        "the notes in shared/reference/ say so",
     ],
 )
 def test_outside_pointers_are_found(line: str) -> None:
@@ -165,6 +167,7 @@ def test_outside_pointers_are_found(line: str) -> None:
         "Unlike the reference (docs/model.md §3.4, §9.5) this also undoes the jaw rotation",
         "the reference's weights; the reference frame (FLAME x6)",
         "see docs/reference/notes.md",
+        "https://docs.python.org/3/reference/datamodel.html",
     ],
 )
 def test_repo_relative_lines_pass(line: str) -> None:
