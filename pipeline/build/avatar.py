@@ -39,7 +39,7 @@ import numpy as np
 from pipeline.asset import AvatarAsset, LodMesh, RigMaps, Skeleton
 from pipeline.build.codes import AvatarCodes
 from pipeline.build.fields import AvatarFields, ganhead_fields
-from pipeline.build.parts import compose_parts
+from pipeline.build.parts import bust_extraction, compose_parts
 from pipeline.build.textures import write_maps
 from pipeline.config import BakeSettings, ExtractSettings, LodSettings
 from pipeline.errors import UserError, WorkFailed
@@ -186,9 +186,13 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
         The `Surface` (model frame); empty arrays when the occupancy has no surface in the grid.
     """
     ext = settings.extract
-    grid = grid_around(fields.flame_vertices, ext.resolution, settings.margin)
+    occupancy = fields.occupancy
+    if fields.parts is None:
+        grid = grid_around(fields.flame_vertices, ext.resolution, settings.margin)
+    else:  # a part-aware model: the whole bust, cut flat below the neck
+        grid, occupancy = bust_extraction(fields, ext.resolution)
     surface = extract_surface(
-        fields.occupancy,
+        occupancy,
         grid,
         start=ext.mise_start,
         near=settings.near,

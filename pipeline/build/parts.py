@@ -16,17 +16,48 @@ Everything is in the model frame (canonical-with-β space), like the `Surface` i
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy import sparse
 
 from pipeline.asset import AVATAR_PARTS
 from pipeline.build.fields import AvatarFields, Eyeball
-from pipeline.geometry.extract import Surface, compact, is_watertight
+from pipeline.geometry.extract import Grid, Surface, compact, grid_around, is_watertight
 
 EYE_GAP_M = 0.0006  # skin closer than this to an eyeball's sphere is cut away, metres
 EYE_RINGS, EYE_SEGMENTS = 48, 96  # eyeball sphere resolution (pole to pole, around)
 MIN_ISLAND_FRACTION = 0.002  # part islands smaller than this share of the faces join their neighbours
 SKIN, LEFT_EYE, RIGHT_EYE = 0, 1, 2
+
+
+BUST_BOX_M = ((-0.22, -0.095, -0.14), (0.22, 0.0, 0.16))  # around the root joint: shoulders and upper chest
+CUT_SLOPE_M = 0.001  # metres per logit unit of the flat cut (as sharp as the template prior)
+
+
+def bust_extraction(fields: AvatarFields, resolution: int) -> tuple[Grid, Callable[[np.ndarray], np.ndarray]]:
+    """The extraction cube of the whole bust and the occupancy cut flat at its bottom.
+
+    The cube encloses the subject's canonical FLAME and the bust box around the root joint
+    (`BUST_BOX_M`, above every training scan's own cut); the occupancy is clipped by the plane
+    at the box's bottom, so the asset ends in a flat, closed cap with a clean planar border.
+
+    Returns:
+        (the `Grid`, the clipped occupancy callable), model frame.
+    """
+    scale = fields.frame.scale
+    root = np.asarray(fields.frame.to_model(np.asarray(fields.joints[0], np.float64)), np.float64)
+    lo, hi = root + np.asarray(BUST_BOX_M[0]) * scale, root + np.asarray(BUST_BOX_M[1]) * scale
+    grid = grid_around(np.vstack([fields.flame_vertices, lo, hi]), resolution, 1.04)
+    cut_y = float(lo[1])
+    slope = 1.0 / (CUT_SLOPE_M * scale)
+    occupancy = fields.occupancy
+
+    def clipped(points: np.ndarray) -> np.ndarray:
+        plane = ((np.asarray(points)[:, 1] - cut_y) * slope).astype(np.float32)
+        return np.minimum(occupancy(points), plane)
+
+    return grid, clipped
 
 
 def eyeball_mesh(eye: Eyeball, rings: int = EYE_RINGS, segments: int = EYE_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
