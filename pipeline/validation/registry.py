@@ -114,7 +114,7 @@ def rule(
 
 def builtin_rules() -> tuple[Rule, ...]:
     """The built-in rules, in report order (one literal list, so it is easy to grep)."""
-    from pipeline.validation import rules_files, rules_gltf, rules_skel, rules_usd
+    from pipeline.validation import rules_files, rules_gltf, rules_parts, rules_skel, rules_usd
 
     return (
         rules_usd.check_stage_opens,
@@ -138,6 +138,7 @@ def builtin_rules() -> tuple[Rule, ...]:
         rules_skel.check_blendshape_names,
         rules_skel.check_split_weights_in_range,
         rules_skel.check_probe_poses,
+        rules_parts.check_avatar_parts,
         rules_files.check_textures_resolve,
         rules_gltf.check_glb_structure,
         rules_gltf.check_glb_accessors,

@@ -29,6 +29,7 @@ BUILTIN_RULES = [
     "ganhead:BlendShapeNames",
     "ganhead:SplitWeightsInRange",
     "ganhead:ProbePoses",
+    "ganhead:AvatarParts",
     "ganhead:TexturesResolve",
     "ganhead:GlbStructure",
     "ganhead:GlbAccessors",
