@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import Field
@@ -43,10 +43,11 @@ def read_lod0(usd_path: Path) -> dict[str, np.ndarray]:
         float32, ``uv_faces`` (F, 3) int32 and ``texture`` (H, W, 3) uint8 sRGB albedo.
 
     Raises:
-        ValueError: the file lacks the head mesh, triangles, ``st`` or a bound albedo texture.
+        ValueError: the file lacks a mesh, triangles, ``st`` or a bound albedo texture.
+
+    Every part mesh is read (skin, eyeballs, hair, clothing) and concatenated.
     """
-    from PIL import Image
-    from pxr import Ar, Usd, UsdGeom, UsdShade
+    from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(usd_path), Usd.Stage.LoadAll)
     root = stage.GetDefaultPrim()
@@ -59,36 +60,57 @@ def read_lod0(usd_path: Path) -> dict[str, np.ndarray]:
     meshes = [p for p in Usd.PrimRange(root) if p.IsA(UsdGeom.Mesh)]
     if not meshes:
         raise ValueError(f"{usd_path}: no Mesh prim under {root.GetPath()}")
-    mesh = UsdGeom.Mesh(meshes[0])
-    points = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float32)
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
-    if counts.size == 0 or np.any(counts != 3):
-        raise ValueError(f"{usd_path}: {mesh.GetPath()}: expected triangles")
-    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int32).reshape(-1, 3)
-    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
-    if not st or not st.IsIndexed():
-        raise ValueError(f"{usd_path}: {mesh.GetPath()}: expected an indexed primvars:st")
-    uvs = np.asarray(st.Get(), dtype=np.float32)
-    uv_faces = np.asarray(st.GetIndices(), dtype=np.int32).reshape(-1, 3)
-    material = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     texture = None
-    if material:
-        for prim in Usd.PrimRange(material.GetPrim()):
-            shader = UsdShade.Shader(prim)
-            if not shader or shader.GetIdAttr().Get() != "UsdUVTexture":
-                continue
-            space = shader.GetInput("sourceColorSpace")
-            if space and space.Get() == "sRGB":
-                resolved = shader.GetInput("file").Get().resolvedPath
-                asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved)) if resolved else None
-                if asset is None:
-                    raise ValueError(f"{usd_path}: {prim.GetPath()}: albedo texture does not resolve")
-                with Image.open(io.BytesIO(bytes(asset.GetBuffer()))) as img:
-                    texture = np.asarray(img.convert("RGB"), dtype=np.uint8)
-                break
+    for prim in meshes:  # every part (skin, eyes, hair, clothing); they share the LOD's atlas
+        mesh = UsdGeom.Mesh(prim)
+        points = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float32)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+        if counts.size == 0 or np.any(counts != 3):
+            raise ValueError(f"{usd_path}: {mesh.GetPath()}: expected triangles")
+        faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int32).reshape(-1, 3)
+        st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+        if not st or not st.IsIndexed():
+            raise ValueError(f"{usd_path}: {mesh.GetPath()}: expected an indexed primvars:st")
+        uvs = np.asarray(st.Get(), dtype=np.float32)
+        uv_faces = np.asarray(st.GetIndices(), dtype=np.int32).reshape(-1, 3)
+        parts.append((points, faces, uvs, uv_faces))
+        if texture is None:
+            texture = _bound_albedo(usd_path, prim)
     if texture is None:
-        raise ValueError(f"{usd_path}: {mesh.GetPath()}: no bound albedo (sRGB UsdUVTexture)")
-    return {"points": points, "faces": faces, "uvs": uvs, "uv_faces": uv_faces, "texture": texture}
+        raise ValueError(f"{usd_path}: {meshes[0].GetPath()}: no bound albedo (sRGB UsdUVTexture)")
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+    uv_offsets = np.cumsum([0] + [len(p[2]) for p in parts])
+    return {
+        "points": np.concatenate([p[0] for p in parts]),
+        "faces": np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=False)]).astype(np.int32),
+        "uvs": np.concatenate([p[2] for p in parts]),
+        "uv_faces": np.concatenate([p[3] + o for p, o in zip(parts, uv_offsets, strict=False)]).astype(np.int32),
+        "texture": texture,
+    }
+
+
+def _bound_albedo(usd_path: Path, prim: Any) -> np.ndarray | None:
+    """(H, W, 3) uint8 sRGB albedo of the material bound to ``prim``, or None."""
+    from PIL import Image
+    from pxr import Ar, Usd, UsdShade
+
+    material = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+    if not material:
+        return None
+    for shader_prim in Usd.PrimRange(material.GetPrim()):
+        shader = UsdShade.Shader(shader_prim)
+        if not shader or shader.GetIdAttr().Get() != "UsdUVTexture":
+            continue
+        space = shader.GetInput("sourceColorSpace")
+        if space and space.Get() == "sRGB":
+            resolved = shader.GetInput("file").Get().resolvedPath
+            asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved)) if resolved else None
+            if asset is None:
+                raise ValueError(f"{usd_path}: {shader_prim.GetPath()}: albedo texture does not resolve")
+            with Image.open(io.BytesIO(bytes(asset.GetBuffer()))) as img:
+                return np.asarray(img.convert("RGB"), dtype=np.uint8)
+    return None
 
 
 class PreviewStage(Stage):

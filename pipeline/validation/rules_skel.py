@@ -529,7 +529,8 @@ def _probe_ready(target: SkinTarget) -> np.ndarray | None:
 @rule(
     name=PROBE_POSES,
     doc="UsdSkel reaches every skinned mesh, and its points skinned at probe poses (jaw 0.3 rad, "
-    "neck +-30 deg, eye rotations, psi = +-2) are finite and stay within 2x the rest extent.",
+    "neck +-30 deg, eye rotations, psi = +-2) are finite and stay within 2x the rest extent of all "
+    "its skinned meshes (an avatar's parts together).",
     keywords={"usd", "skel", "blender", "ci"},
     applies_to=AppliesTo.USD_STAGE,
 )
@@ -547,20 +548,37 @@ def check_probe_poses(asset: UsdAsset) -> list[Issue]:
                     "UsdSkel does not reach this skinned mesh (every ancestor below the SkelRoot must be Imageable)",
                 )
             )
+        extent = _rest_extent(targets)
         for target in targets:
-            issues += _probe_target(asset, target)
+            issues += _probe_target(asset, target, extent)
     return issues
 
 
-def _probe_target(asset: UsdAsset, target: SkinTarget) -> list[Issue]:
+def _rest_bind(target: SkinTarget, rest: np.ndarray) -> np.ndarray:
+    geom_bind = np.asarray(target.skinning_query.GetGeomBindTransform(), dtype=np.float64)
+    return (np.c_[rest, np.ones(len(rest))] @ geom_bind)[:, :3]
+
+
+def _rest_extent(targets: list[SkinTarget]) -> tuple[np.ndarray, float] | None:
+    """Centre and half-diagonal of every skinned mesh's rest points together (an avatar's parts share one bound)."""
+    boxes = []
+    for target in targets:
+        rest = _probe_ready(target)
+        if rest is not None:
+            bound = _rest_bind(target, rest)
+            boxes += [bound.min(axis=0), bound.max(axis=0)]
+    if not boxes:
+        return None
+    lo, hi = np.min(boxes, axis=0), np.max(boxes, axis=0)
+    return (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+
+
+def _probe_target(asset: UsdAsset, target: SkinTarget, extent: tuple[np.ndarray, float] | None) -> list[Issue]:
     rest = _probe_ready(target)
-    if rest is None:
+    if rest is None or extent is None:
         return []
     joint_names = [str(j).rsplit("/", 1)[-1] for j in target.skel_query.GetJointOrder()]
-    geom_bind = np.asarray(target.skinning_query.GetGeomBindTransform(), dtype=np.float64)
-    rest_bind = np.c_[rest, np.ones(len(rest))] @ geom_bind
-    lo, hi = rest_bind[:, :3].min(axis=0), rest_bind[:, :3].max(axis=0)
-    centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+    centre, radius = extent
     names, _ = blendshape_targets(target.prim)
     scales_value = target.prim.GetAttribute(SCALES_ATTR).Get() if target.prim.GetAttribute(SCALES_ATTR) else None
     scales = list(scales_value) if scales_value is not None and len(scales_value) == len(names) else [1.0] * len(names)

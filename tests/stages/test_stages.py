@@ -91,10 +91,20 @@ def test_preview_reads_lod0_and_its_albedo_from_the_exported_file(built: dict):
     from pipeline.runner.asset_io import load_asset
 
     files = built["files"]
+    from pipeline.asset import split_parts
+
     lod0 = read_lod0(files.path / files.meta["usd"])
     asset = load_asset(built["asset"].path).lods[0]
-    assert np.array_equal(lod0["points"], asset.points) and np.array_equal(lod0["faces"], asset.faces)
-    assert np.array_equal(lod0["uvs"], asset.uvs) and np.array_equal(lod0["uv_faces"], asset.uv_faces)
+    parts = split_parts(asset)  # every part mesh is read, in prim order
+    points = np.concatenate([p.mesh.points for p in parts])
+    assert np.array_equal(lod0["points"], points) and len(lod0["faces"]) == asset.n_faces
+    np.testing.assert_array_equal(
+        points[lod0["faces"]],
+        asset.points[asset.faces[np.concatenate([asset.face_parts[p.part] for p in parts])]]
+        if len(parts) > 1
+        else asset.points[asset.faces],
+    )
+    assert len(lod0["uv_faces"]) == asset.n_faces
     albedo = np.asarray(Image.open(asset.textures["albedo"]).convert("RGB"))
     assert np.array_equal(lod0["texture"], albedo)
 
