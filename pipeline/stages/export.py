@@ -33,7 +33,7 @@ class ExportStage(Stage):
     """Write the asset as USD (UsdSkel, LOD variants, textures) and glTF binary."""
 
     name = "export"
-    version = 1
+    version = 2
     Settings = ExportSettings
     inputs = ("asset",)
     outputs = ("files",)

@@ -52,7 +52,7 @@ class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 1
+    version = 2
     Settings = ExtractSettings
     inputs = ("codes",)
     outputs = ("surface",)

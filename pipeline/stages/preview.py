@@ -117,7 +117,7 @@ class PreviewStage(Stage):
     """Render a thumbnail of the exported LOD0 with its baked albedo (headless CPU rasteriser)."""
 
     name = "preview"
-    version = 1
+    version = 2
     Settings = PreviewSettings
     inputs = ("files", "report")
     outputs = ("thumbnail",)

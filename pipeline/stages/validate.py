@@ -32,7 +32,7 @@ class ValidateStage(Stage):
     """Validate the exported USD and glTF files; any error stops this avatar."""
 
     name = "validate"
-    version = 1
+    version = 2
     Settings = ValidateSettings
     inputs = ("files",)
     outputs = ("report",)
