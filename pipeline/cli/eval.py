@@ -46,7 +46,7 @@ def checkpoint_path(checkpoint: Path | None, flame_only_hint: bool) -> Path:
         checkpoint: ``--checkpoint``, or None for the embedded one.
         flame_only_hint: mention ``--flame-only`` (``eval fit``).
     """
-    from pipeline.training.checkpoint import EMBEDDED_CHECKPOINT
+    from pipeline.model.checkpoint import EMBEDDED_CHECKPOINT
 
     path = checkpoint if checkpoint is not None else EMBEDDED_CHECKPOINT
     if path.is_file():
@@ -183,6 +183,12 @@ def generate(
     picture_size: int = typer.Option(192, "--picture-size", min=32, max=1024, help="Pixels per sheet tile."),
     flame_model: Path | None = typer.Option(None, "--flame-model", help=FLAME_MODEL_HELP),
     threads: int = typer.Option(0, "--threads", min=0, help="Torch CPU threads (0 = torch's default)."),
+    assets: Path | None = typer.Option(
+        None,
+        "--assets",
+        help="A `ganhead run` output folder: also render its delivered lod0 assets from the front "
+        "(REPORT_DIR/assets_front.png, 512² per asset).",
+    ),
 ) -> None:
     from pipeline.eval.fit_eval import load_trained
     from pipeline.eval.generate_eval import GenerateSettings, evaluate_generation
@@ -191,6 +197,8 @@ def generate(
     _threads(threads)
     if heldout is not None and not heldout.is_dir():
         raise UserError(f"{heldout}: --heldout: dataset folder not found")
+    if assets is not None and not assets.is_dir():
+        raise UserError(f"{assets}: --assets: run folder not found")
     path = checkpoint_path(checkpoint, flame_only_hint=False)
     head = load_head_model(flame_model)
     trained = load_trained(path, head)
@@ -203,7 +211,7 @@ def generate(
         jaw_open=jaw_open,
         picture_size=picture_size,
     )
-    report = evaluate_generation(trained, head, out, settings, heldout)
+    report = evaluate_generation(trained, head, out, settings, heldout, assets)
     doc = report.document
     div, anim, cov = doc["diversity"], doc["animation"], doc["coverage"]
     n = len(anim["samples"])
@@ -218,6 +226,8 @@ def generate(
         f"animation: mouth {anim['mouth_passed']}/{n} (opening {num(anim['opening_mm'], 2)} mm), expression "
         f"{anim['expression_passed']}/{n} (face {num(anim['face_mm'], 2)} mm, hair {num(anim['hair_mm'], 2)} mm)"
     )
+    if doc.get("assets"):
+        _say(f"assets: {len(doc['assets']['files'])} rendered from the front → {out / doc['assets']['sheet']}")
     _say(f"report: {out / 'generate.json'}, {out / 'generate.md'}")
     if report.failed:
         raise WorkFailed(f"{len(report.failed)} sample(s) had no surface: {report.failed[0]}")

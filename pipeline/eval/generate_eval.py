@@ -459,6 +459,7 @@ def evaluate_generation(
     out: str | Path,
     settings: GenerateSettings = GenerateSettings(),
     heldout: str | Path | None = None,
+    assets: str | Path | None = None,
 ) -> GenerateReport:
     """Sample, measure and write ``generate.json``, ``generate.md`` and ``samples.png`` under ``out``.
 
@@ -468,6 +469,8 @@ def evaluate_generation(
         out: report folder (created).
         settings: counts, seeds, sizes.
         heldout: a dataset folder of held-out scans for coverage, or None.
+        assets: a `ganhead run` output folder whose delivered lod0 assets are rendered from the
+            front into ``assets_front.png`` (`pipeline.eval.asset_renders`), or None.
 
     Raises:
         UserError: the held-out folder does not exist or its index.csv is unreadable.
@@ -504,6 +507,13 @@ def evaluate_generation(
         vmax = 2.0 * (animation["template"]["face_mm"] or 1.0) * 1e-3
         save_png(out / SHEET_NAME, samples_sheet(samples, pictures, settings, vmax))
         doc["files"] = {"sheet": SHEET_NAME}
+    if assets is not None:
+        from pipeline.eval.asset_renders import ASSET_SHEET_NAME, asset_sheet, find_assets
+
+        paths = find_assets(assets)
+        if paths:
+            asset_sheet(paths, out / ASSET_SHEET_NAME)
+        doc["assets"] = {"folder": str(assets), "files": [p.name for p in paths], "sheet": ASSET_SHEET_NAME}
     doc["seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_text(out / REPORT_NAME, json.dumps(doc, indent=1) + "\n")
     atomic_write_text(out / TABLE_NAME, markdown_generate(doc))
