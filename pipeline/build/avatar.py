@@ -535,7 +535,7 @@ def load_model(checkpoint: str | Path | None, untrained_preset: str | None = Non
     """The GANHead to build with: a checkpoint, or an untrained preset (tests only).
 
     Args:
-        checkpoint: a checkpoint file; None = the embedded one (`pipeline.training.checkpoint`).
+        checkpoint: a checkpoint file; None = the embedded one (`pipeline.model.checkpoint`).
         untrained_preset: build ``GANHead.from_preset(name, 1, seed=0)`` instead (untrained
             weights: the avatar is meaningless; for tests of the build itself).
         head_model: the head model; None = the default.
@@ -547,7 +547,7 @@ def load_model(checkpoint: str | Path | None, untrained_preset: str | None = Non
 
     if untrained_preset is not None:
         return GANHead.from_preset(untrained_preset, 1, head_model=head_model, seed=0).eval()
-    from pipeline.training.checkpoint import load_checkpoint, model_from_checkpoint, resolve_checkpoint
+    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint, resolve_checkpoint
 
     path = resolve_checkpoint(checkpoint)
     return model_from_checkpoint(load_checkpoint(path), head_model)

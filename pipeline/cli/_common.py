@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rich.console import Console
+from pipeline.console import console
+
+__all__ = ["console", "state"]
 
 
 @dataclass
@@ -13,4 +15,3 @@ class _State:
 
 
 state = _State()
-console = Console(stderr=True)

@@ -37,8 +37,8 @@ MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
 def _load(checkpoint: Path | None, flame_model: Path | None) -> tuple[Any, Any, Any, Path]:
     """(checkpoint, model, head model, checkpoint path); the checkpoint is resolved first."""
+    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint, resolve_checkpoint
     from pipeline.model.head_model import load_head_model
-    from pipeline.training.checkpoint import load_checkpoint, model_from_checkpoint, resolve_checkpoint
 
     path = resolve_checkpoint(checkpoint)
     ckpt = load_checkpoint(path)

@@ -586,7 +586,7 @@ def fit_dataset(
     if progress and todo:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        from pipeline.cli._common import console
+        from pipeline.console import console
 
         bar = Progress(
             TextColumn("fit-flame"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console

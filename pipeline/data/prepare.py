@@ -746,7 +746,7 @@ def bench_prepare(points: int = 100_000, min_faces: int = 100_000) -> dict[str, 
         model = _resolve_model(None)
         model_name = model.source
     except UserError:
-        from pipeline.testing.tiny_head import tiny_head_model
+        from pipeline.model.tiny_head import tiny_head_model
 
         model = tiny_head_model(subdivisions=4)
         model_name = "tiny_head_model(4) (embedded model not available)"

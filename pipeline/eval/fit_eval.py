@@ -151,7 +151,7 @@ def load_trained(path: str | Path, head: HeadModel) -> TrainedModel:
     Raises:
         UserError: unreadable checkpoint, or a head model other than the one it was trained with.
     """
-    from pipeline.training.checkpoint import load_checkpoint, model_from_checkpoint
+    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
 
     ckpt = load_checkpoint(path)
     return TrainedModel(model_from_checkpoint(ckpt, head), ckpt.code_stats, Path(path), ckpt.step, ckpt.stage)

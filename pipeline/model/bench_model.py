@@ -22,7 +22,7 @@ from pipeline.errors import UserError
 from pipeline.model.flame import CANONICAL_JAW
 from pipeline.model.ganhead import GANHead
 from pipeline.model.head_model import HeadModel, load_head_model
-from pipeline.testing.tiny_head import tiny_head_model
+from pipeline.model.tiny_head import tiny_head_model
 
 
 def _default_head_model() -> HeadModel:

@@ -100,8 +100,8 @@ def _ganhead(path: Path, sha256: str, head_model: Path | None, expected: str) ->
         RuntimeError: the checkpoint file changed since the run started.
         UserError: it cannot be read or does not fit the head model.
     """
+    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
     from pipeline.runner.cache import file_sha256
-    from pipeline.training.checkpoint import load_checkpoint, model_from_checkpoint
 
     if file_sha256(path) != sha256:
         raise RuntimeError(f"checkpoint {path}: differs from the file this run started with")

@@ -24,7 +24,7 @@ from pipeline.errors import UserError
 from pipeline.runner.avatar import CACHE_DIR, AvatarJob, ModelFiles, model_hash, run_avatar
 from pipeline.runner.cache import ArtifactCache, canonical_json, file_sha256, sha256_hex
 from pipeline.runner.executors import Executor, make_executor
-from pipeline.runner.graph import StageGraph, plan
+from pipeline.runner.graph import MODE_STAGES, StageGraph, plan
 from pipeline.runner.manifest import build_manifest, manifest_entry, now, read_manifest, write_manifest
 from pipeline.runner.publish import sweep_partials
 from pipeline.runner.registry import StageRegistry
@@ -84,20 +84,26 @@ def avatar_seed(batch_seed: int, index: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
-def avatar_specs(config: Config, source: str = "config") -> list[AvatarSpec]:
-    """Every avatar of the batch: ``batch.count`` of them, or one per scan in mode ``fit``.
+def avatar_specs(config: Config, source: str = "config", registry: StageRegistry | None = None) -> list[AvatarSpec]:
+    """Every avatar of the batch: one per input the source stage lists, else ``batch.count`` of them.
+
+    The source stage is the first stage of ``source.mode`` (`MODE_STAGES`), looked up in
+    ``registry`` (default: built-ins + entry points); `Stage.avatar_inputs` lists its inputs (the
+    ``fit`` stage: one scan per avatar).
 
     Raises:
-        UserError: mode ``fit`` and a ``source.scans`` entry that does not exist or holds no scan.
+        UserError: the source stage's inputs cannot be listed (mode ``fit``: a ``source.scans``
+            entry that does not exist or holds no scan).
     """
     batch = config.batch
-    if config.source.mode == "fit":
-        from pipeline.stages.fit import find_scans
-
-        refs = find_scans(config.source.scans, source)
+    registry = registry if registry is not None else StageRegistry()
+    name = MODE_STAGES[config.source.mode][0]
+    inputs = registry.get(name).avatar_inputs(config, source) if name in registry else None
+    if inputs is not None:
+        mode = config.source.mode
         return [
-            AvatarSpec(f"{batch.id_prefix}_{i:0{ID_DIGITS}d}", i, avatar_seed(batch.seed, i), "fit", ref.mesh, ref)
-            for i, ref in enumerate(refs)
+            AvatarSpec(f"{batch.id_prefix}_{i:0{ID_DIGITS}d}", i, avatar_seed(batch.seed, i), mode, ref.mesh, ref)
+            for i, ref in enumerate(inputs)
         ]
     return [
         AvatarSpec(batch.avatar_id(i), i, avatar_seed(batch.seed, i), config.source.mode) for i in range(batch.count)
@@ -131,7 +137,7 @@ def checkpoint_file(config: Config, source: str = "config") -> Path:
         UserError: one line naming the missing file, the key and how to train one; or the
             checkpoint's own one-line error when it cannot be read.
     """
-    from pipeline.training import checkpoint as ckpt_module
+    from pipeline.model import checkpoint as ckpt_module
 
     mode = config.source.mode
     hint = ckpt_module.TRAIN_HINT.replace("then pass --checkpoint ", "then set model.checkpoint: ")
@@ -211,7 +217,7 @@ def run_batch(
     model = model_files(config, source)
     if executor is None:
         executor = make_executor(config.executor.kind, config.executor.workers, config.executor.ray_address)
-    specs = avatar_specs(config, source)
+    specs = avatar_specs(config, source, registry)
     selected = set(config.batch.only) or {s.id for s in specs}
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")

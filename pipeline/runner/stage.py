@@ -31,7 +31,7 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
@@ -67,40 +67,21 @@ class Artifact:
     files: dict[str, str] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class ScanRef:
-    """The scan an avatar fits (mode ``fit``), found without reading it.
+class AvatarInput(Protocol):
+    """What the graph's source stage lists for one avatar (`Stage.avatar_inputs`).
+
+    The ``fit`` stage lists a `pipeline.stages.fit.ScanRef` per scan.
 
     Attributes:
-        id: the scan id (safe as a file name).
-        mesh: the mesh file.
-        params: its FLAME-layout parameter file, or None (the fit stage fits them first).
-        layout: ``ganhead`` or ``faceverse`` (`pipeline.data.scans.load_scan`).
-        root: the folder referenced files must stay inside.
-        sha256: sha256 over the scan's files (mesh, materials, textures, parameters), so an
-            edited scan is fitted again.
-        error: why the scan cannot be used (one line, e.g. an unsafe id), else None.
+        mesh: the file the avatar is made from (recorded as `AvatarSpec.scan`).
     """
 
-    id: str
-    mesh: str
-    params: str | None
-    layout: str
-    root: str
-    sha256: str
-    error: str | None = None
+    @property
+    def mesh(self) -> str:
+        """The file the avatar is made from."""
 
     def facts(self) -> dict[str, Any]:
-        """The JSON form (part of the ``avatar`` artifact's facts)."""
-        return {
-            "id": self.id,
-            "mesh": self.mesh,
-            "params": self.params,
-            "layout": self.layout,
-            "root": self.root,
-            "sha256": self.sha256,
-            "error": self.error,
-        }
+        """The JSON form (part of the ``avatar`` artifact's facts, so a changed input is rebuilt)."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +94,8 @@ class AvatarSpec:
         seed: the avatar's seed, derived from the batch seed and the index.
         source: ``sample``, ``fit`` or ``head``.
         scan: the scan file this avatar fits (mode ``fit``), else None.
-        scan_ref: the scan's files and content hash (mode ``fit``), else None.
+        scan_ref: what the source stage listed for it (mode ``fit``: the scan's files and content
+            hash, a `pipeline.stages.fit.ScanRef`), else None.
     """
 
     id: str
@@ -121,7 +103,7 @@ class AvatarSpec:
     seed: int
     source: str
     scan: str | None = None
-    scan_ref: ScanRef | None = None
+    scan_ref: AvatarInput | None = None
 
     def facts(self) -> dict[str, Any]:
         """The JSON form hashed into the ``avatar`` artifact (``scan_ref`` only when there is one)."""
@@ -213,6 +195,18 @@ class Stage(abc.ABC):
         Built-in stages override it to read their own config sections.
         """
         return cls.Settings.model_validate(config.stages.settings.get(cls.name, {}))
+
+    @classmethod
+    def avatar_inputs(cls, config: Config, source: str = "config") -> list[AvatarInput] | None:
+        """When this stage is the graph's source: one input per avatar of the batch, in order.
+
+        Default None: the batch has ``batch.count`` avatars. The ``fit`` stage lists the scans of
+        ``source.scans``.
+
+        Raises:
+            UserError: the config names inputs that do not exist (one line naming the key).
+        """
+        return None
 
     @classmethod
     def summary(cls) -> str:

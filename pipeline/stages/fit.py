@@ -17,7 +17,7 @@ Per scan (one avatar each, `find_scans` lists them from ``source.scans``):
 The ``codes`` artifact holds the fitted codes, β, ψ and θ and the losses before and after. A
 scan that cannot be read or prepared (`pipeline.data.scans.ScanError`) stops its avatar with the
 scan's one-line reason; the other avatars go on. The cache key covers the scan's content
-(`pipeline.runner.stage.ScanRef.sha256`), so an edited scan is fitted again.
+(`ScanRef.sha256`), so an edited scan is fitted again.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -33,7 +34,7 @@ from pydantic import Field
 
 from pipeline.errors import UserError
 from pipeline.runner.cache import file_sha256
-from pipeline.runner.stage import AVATAR, Artifact, ScanRef, Stage, StageContext, StageFailed, StageSettings
+from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageFailed, StageSettings
 
 if TYPE_CHECKING:
     from pipeline.config import Config
@@ -53,6 +54,42 @@ class FitStageSettings(StageSettings):
 
 
 # ------------------------------------------------------------------------------------ the scans
+
+
+@dataclass(frozen=True)
+class ScanRef:
+    """The scan an avatar fits (mode ``fit``), found without reading it (`FitStage.avatar_inputs`).
+
+    Attributes:
+        id: the scan id (safe as a file name).
+        mesh: the mesh file.
+        params: its FLAME-layout parameter file, or None (the fit stage fits them first).
+        layout: ``ganhead`` or ``faceverse`` (`pipeline.data.scans.load_scan`).
+        root: the folder referenced files must stay inside.
+        sha256: sha256 over the scan's files (mesh, materials, textures, parameters), so an
+            edited scan is fitted again.
+        error: why the scan cannot be used (one line, e.g. an unsafe id), else None.
+    """
+
+    id: str
+    mesh: str
+    params: str | None
+    layout: str
+    root: str
+    sha256: str
+    error: str | None = None
+
+    def facts(self) -> dict[str, Any]:
+        """The JSON form (part of the ``avatar`` artifact's facts)."""
+        return {
+            "id": self.id,
+            "mesh": self.mesh,
+            "params": self.params,
+            "layout": self.layout,
+            "root": self.root,
+            "sha256": self.sha256,
+            "error": self.error,
+        }
 
 
 def scan_ref(entry: Any) -> ScanRef:
@@ -199,6 +236,11 @@ class FitStage(Stage):
             batch=f.batch,
             flame_iterations=f.flame_iterations,
         )
+
+    @classmethod
+    def avatar_inputs(cls, config: Config, source: str = "config") -> list[ScanRef]:
+        """One avatar per scan of ``source.scans`` (`find_scans`)."""
+        return find_scans(config.source.scans, source)
 
     def run(self, inputs: Mapping[str, Artifact], settings: FitStageSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.build.avatar import latent_hash

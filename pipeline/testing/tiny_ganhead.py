@@ -27,9 +27,10 @@ def write_tiny_checkpoint(path: str | Path, head_model: Any = None, n_codes: int
     Returns:
         The path written.
     """
+    from pipeline.model.checkpoint import head_model_digest
     from pipeline.model.ganhead import GANHead
     from pipeline.model.head_model import load_head_model
-    from pipeline.training.checkpoint import head_model_digest, save_checkpoint
+    from pipeline.training.checkpoint import save_checkpoint
     from pipeline.training.toy_cache import tiny_preset
 
     head = head_model if head_model is not None else load_head_model()

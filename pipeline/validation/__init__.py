@@ -2,7 +2,7 @@
 
 - `Issue`, `Severity`: what a rule reports (identifier ``<rule>.<ErrorName>``, site, message).
 - `rule`, `Rule`, `AppliesTo`, `RuleRegistry`: one rule = one function with metadata; the registry
-  holds the built-ins (`pipeline.validation.registry.builtin_rules`) and reads plug-ins from the
+  holds the built-ins (`pipeline.validation.builtin.builtin_rules`) and reads plug-ins from the
   ``ganhead.rules`` entry-point group when first asked.
 - `validate_paths` → `Report`; `pipeline.validation.report` writes it as JSON or JUnit XML.
 

@@ -10,7 +10,7 @@ from pxr import Ar, Sdf, Usd, UsdShade
 
 from pipeline.validation.context import UsdAsset
 from pipeline.validation.issue import Issue
-from pipeline.validation.registry import AppliesTo, rule
+from pipeline.validation.rule_spec import AppliesTo, rule
 
 TEXTURES_RESOLVE = "ganhead:TexturesResolve"
 

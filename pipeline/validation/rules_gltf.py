@@ -13,7 +13,7 @@ from pipeline.asset_names import ARKIT_NAMES, EXPRESSION_NAMES, POSE_NAMES
 from pipeline.validation.context import GlbAsset
 from pipeline.validation.glb import GlbError
 from pipeline.validation.issue import Issue, Severity
-from pipeline.validation.registry import AppliesTo, rule
+from pipeline.validation.rule_spec import AppliesTo, rule
 from pipeline.validation.skinning import split_base
 
 GLB_STRUCTURE = "ganhead:GlbStructure"

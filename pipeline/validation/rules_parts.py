@@ -12,7 +12,7 @@ from pxr import Usd, UsdGeom, UsdSkel
 from pipeline.asset import AVATAR_PARTS, part_prim_name
 from pipeline.validation.context import UsdAsset
 from pipeline.validation.issue import Issue
-from pipeline.validation.registry import AppliesTo, rule
+from pipeline.validation.rule_spec import AppliesTo, rule
 
 AVATAR_PARTS_RULE = "ganhead:AvatarParts"
 PART_ATTR = "ganhead:part"

@@ -17,7 +17,7 @@ from pipeline.asset import JOINT_NAMES, JOINT_PARENTS
 from pipeline.asset_names import ARKIT_NAMES, EXPRESSION_NAMES, POSE_NAMES
 from pipeline.validation.context import Diagnostic, UsdAsset, capture_diagnostics
 from pipeline.validation.issue import Issue, Severity
-from pipeline.validation.registry import AppliesTo, rule
+from pipeline.validation.rule_spec import AppliesTo, rule
 from pipeline.validation.skinning import (
     SkinTarget,
     blendshape_targets,

@@ -15,7 +15,7 @@ from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdSkel
 
 from pipeline.validation.context import LOD_VARIANT_SET, Diagnostic, UsdAsset, capture_diagnostics
 from pipeline.validation.issue import Issue
-from pipeline.validation.registry import AppliesTo, rule
+from pipeline.validation.rule_spec import AppliesTo, rule
 from pipeline.validation.skinning import SkinTarget, deform, skin_targets, structure_sound
 
 STAGE_OPENS = "ganhead:StageOpens"

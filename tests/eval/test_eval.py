@@ -125,7 +125,7 @@ def test_eval_fit_writes_a_valid_report_table_pictures_and_plys(tmp_path, scans,
 
 
 def test_eval_fit_without_a_checkpoint_names_it_and_offers_flame_only(tmp_path, scans, monkeypatch):
-    import pipeline.training.checkpoint as ckpt
+    import pipeline.model.checkpoint as ckpt
 
     missing = tmp_path / "none" / "ganhead_small.safetensors"
     monkeypatch.setattr(ckpt, "EMBEDDED_CHECKPOINT", missing)
@@ -142,7 +142,7 @@ def test_eval_fit_without_a_checkpoint_names_it_and_offers_flame_only(tmp_path, 
 
 
 def test_eval_fit_flame_only_runs_the_flame_column_alone(tmp_path, scans, monkeypatch):
-    import pipeline.training.checkpoint as ckpt
+    import pipeline.model.checkpoint as ckpt
 
     monkeypatch.setattr(ckpt, "EMBEDDED_CHECKPOINT", tmp_path / "none.safetensors")
     out = tmp_path / "flame"

@@ -125,7 +125,7 @@ def test_only_naming_an_unknown_avatar_is_one_line(cli_main, tmp_path: Path, cap
 
 
 def test_sample_mode_names_what_is_missing(cli_main, tmp_path: Path, capsys, monkeypatch):
-    from pipeline.training import checkpoint as ckpt_module
+    from pipeline.model import checkpoint as ckpt_module
 
     absent = tmp_path / "ganhead_small.safetensors"
     monkeypatch.setattr(ckpt_module, "EMBEDDED_CHECKPOINT", absent)  # whether or not one has landed

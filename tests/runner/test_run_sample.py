@@ -164,7 +164,7 @@ def test_a_missing_checkpoint_is_one_line_naming_it(cli_main, tmp_path: Path, ca
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "model.checkpoint" in err and str(absent) in err and "ganhead train" in err
 
-    from pipeline.training import checkpoint as ckpt_module
+    from pipeline.model import checkpoint as ckpt_module
 
     monkeypatch.setattr(ckpt_module, "EMBEDDED_CHECKPOINT", absent)
     data = yaml.safe_load(config.read_text())

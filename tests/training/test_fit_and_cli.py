@@ -61,7 +61,7 @@ def _app() -> typer.Typer:
 
 
 def test_sample_without_a_checkpoint_says_which_is_missing_and_how_to_make_one(tmp_path, monkeypatch):
-    import pipeline.training.checkpoint as ckpt
+    import pipeline.model.checkpoint as ckpt
 
     monkeypatch.setattr(ckpt, "EMBEDDED_CHECKPOINT", tmp_path / "none" / "ganhead_small.safetensors")
     runner = CliRunner()

@@ -212,7 +212,7 @@ def synth_dataset(
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        from pipeline.cli._common import console
+        from pipeline.console import console
 
         bar = Progress(TextColumn("synth"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console)
         bar.start()
