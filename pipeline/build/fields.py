@@ -241,13 +241,19 @@ class GanheadFields:
         return self.surface(points)[1]
 
     def bases(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3) float32 of C at D(x, β), model units."""
+        """(N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3) float32 of C at D(x, β), model units.
+
+        E is scaled by the part field's `GANHead.expression_gate` (hair and clothing do not follow
+        expressions); eyeballs are rigid on their eye joint.
+        """
         if len(points) == 0:
             return np.zeros((0, 5), np.float32), np.zeros((0, 3, 50), np.float32), np.zeros((0, 36, 3), np.float32)
 
         def run(x: torch.Tensor) -> list[torch.Tensor]:
-            b = self.model.bases(x, self.beta_t)
-            return [b.weights, b.expr_dirs, b.pose_dirs]
+            x_n = self.model.neutral(x, self.beta_t)
+            b = self.model.deformer.bases(x_n)
+            gate = self.model.expression_gate(x_n, self.volume)[..., None, None]
+            return [b.weights, b.expr_dirs * gate, b.pose_dirs]
 
         w, e, p = self._chunks(points, run)
         for eye, idx in self._rigid_eyes(points):  # eyeballs turn rigidly with their joint, nothing else

@@ -101,6 +101,8 @@ class Sample:
         faces: (F, 3) int64.
         colors: (V, 3) uint8 sRGB.
         metres: (V, 3) float64 the vertices in the head model's metres.
+        gate: (V,) float64 how much each vertex follows expressions (`GANHead.expression_gate`:
+            0 on hair and clothing, 1 on the face; all 1 without a part head).
     """
 
     id: str
@@ -108,6 +110,7 @@ class Sample:
     faces: np.ndarray
     colors: np.ndarray
     metres: np.ndarray
+    gate: np.ndarray | None = None
 
     def mesh(self, vertices: np.ndarray | None = None) -> ColoredMesh:
         """The sample as a `ColoredMesh` (metres), optionally at other (V, 3) positions."""
@@ -131,12 +134,30 @@ def draw_samples(trained: TrainedModel, settings: GenerateSettings) -> tuple[lis
             failed.append(f"{sid}: {err.message}")
             continue
         metres = np.asarray(model.frame.to_metres(mesh.vertices.astype(np.float64)))
-        samples.append(Sample(sid, mesh.vertices, mesh.faces, mesh.colors, metres))
+        gate = expression_gate(model, select(codes, k), mesh.vertices)
+        samples.append(Sample(sid, mesh.vertices, mesh.faces, mesh.colors, metres, gate))
     return samples, failed
 
 
+def expression_gate(model: Any, codes: Any, x_n: np.ndarray) -> np.ndarray:
+    """(V,) float64 `GANHead.expression_gate` of one sample's (V, 3) neutral points (model frame)."""
+    import torch
+
+    x = torch.from_numpy(np.ascontiguousarray(x_n, np.float32))
+    with torch.no_grad():
+        volume = model.feature_volume(codes.z_shape)
+        gates = [
+            model.expression_gate(x[None, k : k + DEFORM_CHUNK], volume)[0] for k in range(0, len(x), DEFORM_CHUNK)
+        ]
+    return torch.cat(gates).numpy().astype(np.float64) if gates else np.zeros(0)
+
+
 def deform(
-    trained: TrainedModel, x_n: np.ndarray, expression: np.ndarray | None, pose: np.ndarray | None
+    trained: TrainedModel,
+    x_n: np.ndarray,
+    expression: np.ndarray | None,
+    pose: np.ndarray | None,
+    gate: np.ndarray | None = None,
 ) -> np.ndarray:
     """Pose neutral canonical points (β = 0) with the model's learned skinning.
 
@@ -145,10 +166,16 @@ def deform(
         x_n: (V, 3) float neutral canonical points, model frame.
         expression: (50,) float ψ, or None (0).
         pose: (15,) float θ radians, or None (the canonical pose).
+        gate: (V,) float expression weight per point (`expression_gate`), or None (1). Skinning is
+            linear in the rest offset, so scaling the expression's displacement equals scaling E.
 
     Returns:
         (V, 3) float64 deformed points, model frame.
     """
+    if gate is not None and expression is not None and np.any(gate < 1.0):
+        still = deform(trained, x_n, None, pose)
+        moved = deform(trained, x_n, expression, pose)
+        return still + np.asarray(gate, np.float64)[:, None] * (moved - still)
     import torch
 
     model = trained.model
@@ -221,7 +248,9 @@ def coverage(
         best: dict[str, Any] | None = None
         for s in samples:
             if scan.flame is not None:
-                posed = np.asarray(frame.to_metres(deform(trained, s.x_n, scan.flame.expression, scan.flame.pose)))
+                posed = np.asarray(
+                    frame.to_metres(deform(trained, s.x_n, scan.flame.expression, scan.flame.pose, s.gate))
+                )
                 pred = s.mesh(posed)
             else:
                 pred = s.mesh()
@@ -341,7 +370,7 @@ def animation_checks(
     for s in samples:
         rest = s.metres
         opened = np.asarray(frame.to_metres(deform(trained, s.x_n, None, jaw_pose)))
-        expressed = np.asarray(frame.to_metres(deform(trained, s.x_n, psi, None)))
+        expressed = np.asarray(frame.to_metres(deform(trained, s.x_n, psi, None, s.gate)))
         opening, n_up, n_low = _lip_opening_mm(rest, opened, regions)
         disp = np.linalg.norm(expressed - rest, axis=1)
         pictures[s.id] = (opened, disp)

@@ -247,6 +247,17 @@ class GANHead(nn.Module):
             logit = logit + self.template_prior.logit(x_n)
         return OccupancyOutput(logit=logit, feature=result.feature)
 
+    def expression_gate(self, x_n: torch.Tensor, volume: torch.Tensor) -> torch.Tensor:
+        """(B, N) weight of the expression bases at neutral points: 1 − p(hair) − p(clothing).
+
+        Expressions move the face, not what lies on the head: an asset scales E by this gate
+        (hair and clothing keep their skinning weights and follow the joints). 1 without a part head.
+        """
+        if self.part_net is None:
+            return torch.ones(x_n.shape[:-1], dtype=x_n.dtype, device=x_n.device)
+        probs = torch.softmax(self.part_logits(self.occupancy(x_n, volume).feature), dim=-1)
+        return (1.0 - probs[..., 3] - probs[..., 4]).clamp(0.0, 1.0)
+
     def part_logits(self, shape_feature: torch.Tensor) -> torch.Tensor:
         """(B, N, F_s) G feature → (B, N, part_classes) part logits (`pipeline.asset.AVATAR_PARTS`).
 
