@@ -75,6 +75,11 @@ def train(
         help="Stage 2: stage-1 checkpoint (default RUN/stage1_bases/last.safetensors if --refine-bases made one, "
         "else RUN/stage1/last.safetensors).",
     ),
+    warm: Path | None = typer.Option(
+        None,
+        "--warm-start",
+        help="Stage 1: start from this checkpoint's networks (same layer shapes) in its model frame; codes start at 0.",
+    ),
     refine_bases: int = typer.Option(
         0,
         "--refine-bases",
@@ -113,7 +118,11 @@ def train(
         frame=frame,
     )
     head = load_head_model(flame_model)
-    result = run_train(data, out, config, preset, resume=resume, init=init, head_model=head, device=device)
+    if warm is not None and (stage != 1 or resume):
+        raise UserError("--warm-start: only a new stage-1 run starts from another model's networks")
+    if warm is not None and not warm.is_file():
+        raise UserError(f"{warm}: --warm-start: checkpoint not found")
+    result = run_train(data, out, config, preset, resume=resume, init=init, warm=warm, head_model=head, device=device)
     last = result.rows[-1] if result.rows else {}
     summary = ", ".join(f"{k} {v:.4g}" for k, v in last.items() if k not in ("step", "seconds"))
     console.print(

@@ -31,10 +31,13 @@ mkdir -p "$WORK"
 IDENTITIES="${IDENTITIES:-24}"
 EXPRESSIONS="${EXPRESSIONS:-4}"
 POINTS="${POINTS:-30000}"
-STAGE1_STEPS="${STAGE1_STEPS:-2500}"
-STAGE2_STEPS="${STAGE2_STEPS:-2000}"
-REFINE_STEPS="${REFINE_STEPS:-800}"
+STAGE1_STEPS="${STAGE1_STEPS:-450}"
+STAGE2_STEPS="${STAGE2_STEPS:-400}"
+REFINE_STEPS="${REFINE_STEPS:-0}"
 PRESET="${PRESET:-anchored}"
+# Stage 1 starts from the networks of the previous embedded checkpoint (small preset; its G, D, C and
+# T, in its model frame; pipeline/training/warm_start.py); empty = from scratch.
+WARM="${WARM-pipeline/training/warm_start_small.safetensors}"
 SEED=42
 BATCH=4
 THREADS="${THREADS:-2}"
@@ -82,12 +85,13 @@ ganhead data prepare "$WORK/data" --out "$WORK/cache" --points "$POINTS" --worke
   || stamp "prepare: some scans were skipped (see $WORK/cache/report.json); training on the others"
 
 resume_flag() { [ -f "$WORK/run/stage$1/last.safetensors" ] && echo "--resume" || true; }
-refine_flag() { [ -f "$WORK/run/stage1_bases/last.safetensors" ] || echo "--refine-bases $REFINE_STEPS"; }
+refine_flag() { [ "$REFINE_STEPS" -gt 0 ] && [ ! -f "$WORK/run/stage1_bases/last.safetensors" ] && echo "--refine-bases $REFINE_STEPS" || true; }
+warm_flag() { [ -n "$WARM" ] && [ ! -f "$WORK/run/stage1/last.safetensors" ] && echo "--warm-start $WARM" || true; }
 
 stamp "stage 1: $STAGE1_STEPS steps, then $REFINE_STEPS steps of C refinement"
 ganhead train --data "$WORK/cache" --stage 1 --preset "$PRESET" --out "$WORK/run" --steps "$STAGE1_STEPS" \
   --seed "$SEED" --batch-size "$BATCH" --frame data --lbs-jacobian --broyden-steps 15 \
-  --checkpoint-every 50 --threads "$THREADS" $(resume_flag 1) $(refine_flag)
+  --checkpoint-every 50 --threads "$THREADS" $(resume_flag 1) $(refine_flag) $(warm_flag)
 
 stamp "stage 2: $STAGE2_STEPS steps"
 ganhead train --data "$WORK/cache" --stage 2 --preset "$PRESET" --out "$WORK/run" --steps "$STAGE2_STEPS" \

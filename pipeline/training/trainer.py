@@ -262,6 +262,7 @@ def train(
     *,
     resume: bool = False,
     init: str | Path | None = None,
+    warm: str | Path | None = None,
     head_model: HeadModel | None = None,
     device: str | torch.device = "cpu",
     progress: bool = True,
@@ -277,6 +278,8 @@ def train(
             checkpoint's preset is used, and a given name must match it (None = no check).
         resume: continue from ``out/stage<k>/last.safetensors`` up to ``config.steps``.
         init: stage 2 only: the stage-1 checkpoint to start from (default ``out/stage1/last.safetensors``).
+        warm: a new stage-1 run only: a checkpoint whose compatible networks it starts from, in its
+            model frame (`pipeline.training.warm_start`).
         head_model: the head model (metres); None = ``$FLAME_MODEL_PATH`` or the embedded one.
         device: torch device.
         progress: show a progress bar (stderr).
@@ -330,8 +333,15 @@ def train(
     if model is not None and isinstance(preset, str) and preset != model.preset.name:
         raise UserError(f"--preset {preset}: the checkpoint was trained with preset {model.preset.name!r}")
 
+    warm_model = None
+    if warm is not None and model is None:
+        from pipeline.training.warm_start import load_warm_start
+
+        warm_model = load_warm_start(warm, head)
     if model is not None:
         frame = model.frame
+    elif warm_model is not None:
+        frame = warm_model.frame
     elif config.frame == "data":
         frame = data_frame(data)
     else:
@@ -346,6 +356,10 @@ def train(
         spec = get_preset(preset) if isinstance(preset, str) else (preset or get_preset("small"))
         model = _stage1_model(spec, cache.n_scans, head, config.seed, frame)
         scan_ids = list(cache.ids)
+        if warm_model is not None:
+            from pipeline.training.warm_start import warm_start
+
+            provenance = {"warm_start": str(warm), **warm_start(model, warm_model)}
     else:
         scan_ids = ckpt.scan_ids if ckpt is not None else init_ids
         if scan_ids != cache.ids:
