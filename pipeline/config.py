@@ -118,6 +118,11 @@ class FitSettings(_Section):
     flame_iterations: int = Field(
         400, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
     )
+    albedo: Literal["scan", "model"] = Field(
+        "scan",
+        description="Where a fitted avatar's albedo and detail normals come from: projected from the scan itself "
+        "(scan) or the model's T and N (model). Skeleton, weights and blendshapes always come from the learned bases.",
+    )
 
 
 class ExtractSettings(_Section):

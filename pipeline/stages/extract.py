@@ -68,7 +68,7 @@ class ExtractStage(Stage):
         from pipeline.config import ExtractSettings as ExtractSection
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, one_torch_thread, save_surface
 
-        codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
+        codes, extra = load_codes(inputs["codes"], ctx.avatar.id)
         build = BuildSettings(
             extract=ExtractSection(resolution=settings.resolution, mise_start=settings.mise_start),
             margin=settings.margin,
@@ -83,13 +83,32 @@ class ExtractStage(Stage):
             if surface.faces.shape[0] == 0:
                 raise StageFailed("the occupancy has no surface inside the extraction grid")
             color, normal = fields.surface(surface.points)
+            scan_share = None
+            if "scan_points" in extra:  # fit mode, fit.albedo: scan
+                from pipeline.build.scan_albedo import ScanSamples, project_scan
+
+                samples = ScanSamples(extra["scan_points"], extra["scan_colors"], extra["scan_normals"])
+                trained = ctx.resource("ganhead")
+                color, normal, scan_share = project_scan(
+                    trained.model,
+                    codes.betas,
+                    extra["expression"],
+                    extra["pose"],
+                    surface.points,
+                    color,
+                    normal,
+                    samples,
+                )
         grid = surface.grid
         facts = {
             **surface_facts(surface, build),
             "part_names": list(surface.part_names),
             "grid": {"origin": list(grid.origin), "side": grid.side, "resolution": grid.resolution},
             "spacing": grid.spacing,
+            "albedo": "model" if scan_share is None else "scan",
         }
+        if scan_share is not None:
+            facts["scan_albedo_fraction"] = round(scan_share, 4)
         arrays = {
             "points": surface.points.astype(np.float32),
             "faces": surface.faces.astype(np.int32),

@@ -51,6 +51,7 @@ class FitStageSettings(StageSettings):
     points: int = Field(20_000, ge=100, description="Samples per set prepared from the scan (fit.points).")
     batch: int = Field(2000, ge=16, description="Samples per Adam step (fit.batch).")
     flame_iterations: int = Field(400, ge=10, description="FLAME-layout fit steps without parameters.")
+    albedo: str = Field("scan", pattern="^(scan|model)$", description="Albedo from the scan or the model (fit.albedo).")
 
 
 # ------------------------------------------------------------------------------------ the scans
@@ -220,7 +221,7 @@ class FitStage(Stage):
     """Fit GANHead's codes (and β, θ, ψ) to the avatar's scan, fitting FLAME first when it has no parameters."""
 
     name = "fit"
-    version = 1
+    version = 2
     Settings = FitStageSettings
     inputs = (AVATAR,)
     outputs = ("codes",)
@@ -235,6 +236,7 @@ class FitStage(Stage):
             points=f.points,
             batch=f.batch,
             flame_iterations=f.flame_iterations,
+            albedo=f.albedo,
         )
 
     @classmethod
@@ -303,5 +305,11 @@ class FitStage(Stage):
             "after": {k: _finite(v) for k, v in sorted(result.after.items())},
         }
         extra = {"expression": result.expression[0].numpy(), "pose": result.pose[0].numpy()}
+        if settings.albedo == "scan":  # the extract stage projects the scan's colours onto the avatar
+            from pipeline.build.scan_albedo import scan_samples
+
+            samples = scan_samples(scan, seed=seed)
+            extra.update(scan_points=samples.points, scan_colors=samples.colors, scan_normals=samples.normals)
+        facts["albedo"] = settings.albedo
         save_codes(folder, codes, extra, facts)
         return {"codes": facts}

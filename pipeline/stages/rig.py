@@ -71,7 +71,10 @@ class RigStage(Stage):
         if info.get("scan"):
             extra["scan"] = str(info["scan"])
         surface = inputs["surface"].meta
-        build = {k: v for k, v in surface.items() if k not in ("part_names", "grid", "spacing")}
+        build = {
+            k: v for k, v in surface.items() if k not in ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction")
+        }
+        extra["albedo"] = surface.get("albedo", "model")
         build["lods"] = [{k: v for k, v in f.items() if k != "files"} for f in baked]
         metadata = {
             **asset_metadata(fields.betas, [level.budget for level in lods], meshes, extra),

@@ -133,8 +133,12 @@ def test_fit_mode_fits_a_scan_without_parameters_and_reports_a_bad_one(
     assert result.failed == [bad["id"]]
     codes = json.loads((tmp_path / "out" / good["artifacts"]["codes"]["path"] / "codes.json").read_text())
     assert codes["facts"]["flame"]["from"] == "fit" and codes["facts"]["scan"] == "001_01"
-    assert set(codes["arrays"]) == {"z_shape", "z_detail", "z_color", "betas", "expression", "pose"}
+    fitted = {"z_shape", "z_detail", "z_color", "betas", "expression", "pose"}
+    assert set(codes["arrays"]) == fitted | {"scan_points", "scan_colors", "scan_normals"}  # fit.albedo: scan
     asset = load_asset(tmp_path / "out" / good["artifacts"]["asset"]["path"])
     assert asset.metadata["source"] == "fit" and asset.metadata["scan"] == "001_01"
+    assert asset.metadata["albedo"] == "scan"
+    surface = json.loads((tmp_path / "out" / good["artifacts"]["surface"]["path"] / "surface.json").read_text())
+    assert 0.0 <= surface["facts"]["scan_albedo_fraction"] <= 1.0  # (an untrained model's blob barely meets the scan)
     assert "seed" not in asset.metadata
     assert validate_paths([tmp_path / "out" / good["id"]]).passed
