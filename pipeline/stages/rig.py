@@ -71,9 +71,8 @@ class RigStage(Stage):
         if info.get("scan"):
             extra["scan"] = str(info["scan"])
         surface = inputs["surface"].meta
-        build = {
-            k: v for k, v in surface.items() if k not in ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction")
-        }
+        skip = ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction")
+        build = {k: v for k, v in surface.items() if k not in skip}
         extra["albedo"] = surface.get("albedo", "model")
         build["lods"] = [{k: v for k, v in f.items() if k != "files"} for f in baked]
         metadata = {
