@@ -337,7 +337,7 @@ def train(
     if warm is not None and model is None:
         from pipeline.training.warm_start import load_warm_start
 
-        warm_model = load_warm_start(warm, head)
+        warm_model, warm_ids = load_warm_start(warm, head)
     if model is not None:
         frame = model.frame
     elif warm_model is not None:
@@ -359,7 +359,7 @@ def train(
         if warm_model is not None:
             from pipeline.training.warm_start import warm_start
 
-            provenance = {"warm_start": str(warm), **warm_start(model, warm_model)}
+            provenance = {"warm_start": str(warm), **warm_start(model, warm_model, list(cache.ids), warm_ids)}
     else:
         scan_ids = ckpt.scan_ids if ckpt is not None else init_ids
         if scan_ids != cache.ids:

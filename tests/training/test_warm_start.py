@@ -30,3 +30,18 @@ def test_compatible_networks_are_copied_and_codes_are_not():
     w_new, w_old = new.color_net.mlp.layers[0].weight, old.color_net.mlp.layers[0].weight
     assert torch.allclose(w_new[:, pe + k :], w_old[:, pe:], atol=1e-6)
     assert new.part_net is not None and any("z_shape" in s for s in report["skipped"])
+
+
+def test_shared_scans_start_from_their_own_codes():
+    head = tiny_head_model()
+    old = GANHead.from_preset("small", 3, head_model=head, seed=1)
+    with torch.no_grad():
+        for table in (old.z_shape, old.z_detail, old.z_color):
+            table.weight.normal_()
+    new = GANHead.from_preset("anchored", 2, head_model=head, seed=2)
+    report = warm_start(new, old, ["b", "new"], ["a", "b", "c"])
+    assert report["codes_matched"] == 1
+    assert torch.equal(new.z_shape.weight[0], old.z_shape.weight[1])
+    assert torch.allclose(new.z_shape.weight[1], old.z_shape.weight.mean(dim=0))
+    k = new.preset.uv_components
+    assert torch.equal(new.z_color.weight[0, k:], old.z_color.weight[1]) and not new.z_color.weight[:, :k].any()
