@@ -24,7 +24,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from exporters.gltf_geometry import split_seams, vertex_normals, vertex_tangents
 from exporters.gltf_glb import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GlbBuilder
 from exporters.gltf_morphs import (
     MorphTarget,
@@ -37,6 +36,8 @@ from exporters.gltf_morphs import (
 from pipeline import __version__
 from pipeline.asset import AvatarAsset, LodMesh, PartMesh, Skeleton, part_material_name, part_prim_name, split_parts
 from pipeline.errors import UserError
+from pipeline.geometry.attributes import vertex_normals
+from pipeline.geometry.tangents import split_seams, vertex_tangents
 
 MESH_NAME = "Head"
 MATERIAL_NAME = "Skin"

@@ -64,18 +64,7 @@ CYCLE_FREE = "pipeline.validation"
 
 # Known violations whose fix touches files other engineers are editing now; each names its follow-up.
 # Printed when they no longer occur, so a fixed one can be dropped.
-ALLOWED: dict[tuple[str, str], str] = {
-    # follow-up: the trainer's bench imports tiny_head_model from pipeline.model.tiny_head
-    ("pipeline.training.trainer", "pipeline.testing.tiny_head"): "training/trainer.py is being edited",
-    # follow-up: move fit_target_from_arrays from training/dataset.py down into pipeline/model/fitting.py
-    # (pipeline.eval and the CLI import it there too)
-    ("pipeline.stages.fit", "pipeline.training.dataset"): "training/dataset.py is being edited",
-    # follow-up: move split_seams/vertex_tangents (numpy-only) into pipeline/geometry/ and have
-    # exporters/gltf_geometry.py re-export them: exporters may import geometry, which is torch-free
-    ("pipeline.geometry.bake", "exporters.gltf_geometry"): "exporters/gltf*.py is being edited",
-    # follow-up: move model_digest from data/prepare.py into pipeline/model/head_model.py; prepare imports it
-    ("pipeline.model.checkpoint", "pipeline.data.prepare"): "data/prepare.py is being edited",
-}
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 def module_files() -> dict[str, Path]:

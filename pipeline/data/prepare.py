@@ -73,7 +73,7 @@ import numpy as np
 from pipeline.atomic import atomic_write_text
 from pipeline.data.scans import Scan, ScanEntry, ScanError, SkippedScan, is_safe_id, list_dataset, write_npz
 from pipeline.errors import UserError
-from pipeline.model.head_model import HeadModel, file_sha256
+from pipeline.model.head_model import HeadModel, file_sha256, model_digest
 
 PREPARE_VERSION = 2
 UV_SIZE = 256  # texels of the per-scan unwrap into the head model's UV atlas
@@ -132,19 +132,6 @@ class PrepareResult:
 
 # ----------------------------------------------------------------------------------------------
 # Hashes and files
-
-
-def model_digest(model: HeadModel) -> str:
-    """sha256 of the head model: its file's digest, or (in-memory models) of its arrays."""
-    if model.sha256:
-        return model.sha256
-    digest = hashlib.sha256(b"head-model-arrays")
-    for arr in (model.v_template, model.faces, model.shapedirs, model.posedirs, model.j_regressor, model.weights,
-                model.parents):  # fmt: skip
-        a = np.ascontiguousarray(arr)
-        digest.update(str((a.dtype.str, a.shape)).encode())
-        digest.update(a.tobytes())
-    return digest.hexdigest()
 
 
 def content_key(entry: ScanEntry, settings: PrepareSettings, head_model_sha256: str) -> str:

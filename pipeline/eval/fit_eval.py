@@ -312,9 +312,8 @@ def fit_ganhead_surface(
 
     from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
     from pipeline.model.extract_quick import extract_quick
-    from pipeline.model.fitting import fit_scan
+    from pipeline.model.fitting import fit_scan, fit_target_from_arrays
     from pipeline.model.sampling import mean_codes
-    from pipeline.training.dataset import fit_target_from_arrays
 
     t0 = time.perf_counter()
     model = trained.model

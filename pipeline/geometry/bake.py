@@ -9,7 +9,7 @@ the source has far fewer vertices than the textures have texels).
 
 The normal map is tangent-space, OpenGL convention (+Y = +V = up in the image), relative to the
 LOD's interpolated vertex normals, with MikkTSpace-style per-vertex tangents computed exactly as
-the glTF exporter does (`exporters.gltf_geometry.split_seams` + `vertex_tangents`), so a decoder
+the glTF exporter does (`pipeline.geometry.tangents.split_seams` + `vertex_tangents`), so a decoder
 ``n = normalize(x·T + y·B + z·N)``, ``B = w · cross(N, T)`` recovers the detail normal. Charts are
 dilated by ``padding`` texels so bilinear filtering and mip-maps do not bleed across seams.
 
@@ -27,7 +27,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from exporters.gltf_geometry import split_seams, vertex_tangents
+from pipeline.geometry.tangents import split_seams, vertex_tangents
 
 Field = Callable[[np.ndarray], np.ndarray]
 

@@ -131,7 +131,7 @@ _MLP_FIELDS = ("occupancy", "normal", "color", "bases", "deshape")
 
 def head_model_digest(model: HeadModel) -> str:
     """The head model's identity: its file's sha256, or a digest of its arrays (in-memory models)."""
-    from pipeline.data.prepare import model_digest
+    from pipeline.model.head_model import model_digest
 
     return model_digest(model)
 

@@ -267,3 +267,16 @@ def load_head_model(path: str | Path | None = None) -> HeadModel:
     raw = _read_raw(resolved)
     source = f"{resolved} (embedded)" if embedded else str(resolved)
     return head_model_from_arrays(raw, resolved, sha256=file_sha256(resolved), source=source)
+
+
+def model_digest(model: HeadModel) -> str:
+    """sha256 of the head model: its file's digest, or (in-memory models) of its arrays."""
+    if model.sha256:
+        return model.sha256
+    digest = hashlib.sha256(b"head-model-arrays")
+    for arr in (model.v_template, model.faces, model.shapedirs, model.posedirs, model.j_regressor, model.weights,
+                model.parents):  # fmt: skip
+        a = np.ascontiguousarray(arr)
+        digest.update(str((a.dtype.str, a.shape)).encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()

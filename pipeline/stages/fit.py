@@ -249,10 +249,9 @@ class FitStage(Stage):
         from pipeline.build.codes import AvatarCodes
         from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
         from pipeline.data.scans import ScanError
-        from pipeline.model.fitting import FitConfig, fit_scan
+        from pipeline.model.fitting import FitConfig, fit_scan, fit_target_from_arrays
         from pipeline.model.sampling import mean_codes
         from pipeline.stages._artifacts import one_torch_thread, save_codes
-        from pipeline.training.dataset import fit_target_from_arrays
 
         ref = ctx.avatar.scan_ref
         if ref is None:

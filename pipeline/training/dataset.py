@@ -28,16 +28,13 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from pipeline.errors import UserError
 from pipeline.model.deformer import ModelFrame
-
-if TYPE_CHECKING:
-    from pipeline.model.fitting import FitTarget
 
 INDEX_NAME = "index.json"
 LBS_MAX_DISTANCE_M = 0.316 / 6.0  # GANHead's FlameLoss radius (sqrt 0.1 in its ×6 frame), metres
@@ -419,55 +416,4 @@ class TrainingCache:
         )
 
 
-FIT_KEYS = (
-    "occ_points",
-    "occ_labels",
-    "surface_points",
-    "surface_normals",
-    "surface_colors",
-    "betas",
-    "expression",
-    "pose",
-)
-
-
-def fit_target_from_arrays(arrays: dict[str, np.ndarray], frame: ModelFrame, where: str = "scan") -> FitTarget:
-    """A `pipeline.model.fitting.FitTarget` from one prepared scan's arrays (metres → model frame).
-
-    Args:
-        arrays: the ``<id>.npz`` arrays of `pipeline.data.prepare` (at least `FIT_KEYS`).
-        frame: the model frame of the checkpoint being fitted.
-        where: names the source in errors.
-
-    Raises:
-        UserError: a missing key or a wrong shape.
-    """
-    from pipeline.model.fitting import FitTarget
-
-    missing = [k for k in FIT_KEYS if k not in arrays]
-    if missing:
-        raise UserError(f"{where}: missing prepared key(s) {', '.join(missing)}")
-    occ = np.asarray(arrays["occ_points"], np.float32)
-    surf = np.asarray(arrays["surface_points"], np.float32)
-    if occ.ndim != 2 or occ.shape[1] != 3 or len(occ) % 2 or arrays["occ_labels"].shape != (len(occ),):
-        raise UserError(f"{where}: occ_points / occ_labels: expected (2N, 3) and (2N,), got {occ.shape}")
-    for key in ("surface_normals", "surface_colors"):
-        if arrays[key].shape != surf.shape:
-            raise UserError(f"{where}: {key}: expected shape {surf.shape}, got {arrays[key].shape}")
-    for key, size in (("betas", 100), ("expression", 50), ("pose", 15)):
-        if arrays[key].shape != (size,):
-            raise UserError(f"{where}: {key}: expected shape ({size},), got {arrays[key].shape}")
-
-    def t(a: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-
-    return FitTarget(
-        occ_points=t(frame.to_model(occ)),
-        occ_labels=t(arrays["occ_labels"]),
-        surface_points=t(frame.to_model(surf)),
-        surface_normals=t(arrays["surface_normals"]),
-        surface_colors=t(2.0 * np.asarray(arrays["surface_colors"], np.float32) - 1.0),
-        betas=t(arrays["betas"]),
-        expression=t(arrays["expression"]),
-        pose=t(arrays["pose"]),
-    )
+from pipeline.model.fitting import FIT_KEYS, fit_target_from_arrays  # noqa: E402,F401  (re-exported)

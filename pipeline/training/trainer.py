@@ -478,7 +478,7 @@ def bench_train(steps: int = 3, batch_size: int | None = None, seed: int = 0) ->
     """
     import tempfile
 
-    from pipeline.testing.tiny_head import tiny_head_model
+    from pipeline.model.tiny_head import tiny_head_model
     from pipeline.training.toy_cache import build_toy_cache
 
     try:

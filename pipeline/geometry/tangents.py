@@ -1,4 +1,4 @@
-"""Mesh preparation for glTF: split vertices at UV seams, vertex normals, MikkTSpace-style tangents.
+"""Split vertices at UV seams and MikkTSpace-style tangents (glTF export and the normal-map bake share them).
 
 Pure numpy. Frames: points and normals in the asset frame (metres, Y up, +Z forward); UVs in the
 asset convention (origin bottom-left, V up) unless stated otherwise.
@@ -53,25 +53,6 @@ def split_seams(faces: np.ndarray, uv_faces: np.ndarray, n_uvs: int) -> SeamSpli
         uv_index=unique % max(int(n_uvs), 1),
         faces=inverse.reshape(-1, 3).astype(np.int64),
     )
-
-
-def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
-
-    Args:
-        points: (V, 3) float positions.
-        faces: (F, 3) int counter-clockwise triangles.
-
-    Returns:
-        (V, 3) float32 unit normals; points that no face uses get (0, 1, 0).
-    """
-    p = np.asarray(points, dtype=np.float64)
-    tri = p[faces]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
-    acc = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(acc, faces[:, k], face_n)
-    return _unit_or(acc, np.array([0.0, 1.0, 0.0])).astype(np.float32)
 
 
 def _unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
