@@ -205,7 +205,21 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
     return compose_parts(surface, fields)
 
 
-def lod_bases(fields: AvatarFields, points: np.ndarray, chunk: int) -> tuple[np.ndarray, LearnedBases]:
+EYE_JOINTS = {"left_eye": 3, "right_eye": 4}
+
+
+def rigid_joints(level: LodLevel) -> np.ndarray:
+    """(V,) int64 eye joint of each eyeball vertex of a LOD (by its part), -1 elsewhere."""
+    out = np.full(level.n_points, -1, np.int64)
+    for part, faces in level.part_faces().items():
+        if part in EYE_JOINTS:
+            out[np.unique(level.faces[faces])] = EYE_JOINTS[part]
+    return out
+
+
+def lod_bases(
+    fields: AvatarFields, points: np.ndarray, chunk: int, rigid: np.ndarray | None = None
+) -> tuple[np.ndarray, LearnedBases]:
     """C(D(x, β)) at a LOD's vertices.
 
     Args:
@@ -218,17 +232,29 @@ def lod_bases(fields: AvatarFields, points: np.ndarray, chunk: int) -> tuple[np.
     """
     frame = fields.frame
     bases = evaluate_bases(fields.bases, points, frame.scale, chunk)
+    if rigid is not None and (rigid >= 0).any():  # eyeballs: weight 1 on their eye joint, no shapes
+        sel = np.nonzero(rigid >= 0)[0]
+        bases.weights[sel] = 0.0
+        bases.weights[sel, rigid[sel]] = 1.0
+        bases.expression[sel] = 0.0
+        bases.pose[sel] = 0.0
     return np.asarray(frame.to_metres(np.asarray(points, dtype=np.float64)), dtype=np.float64), bases
 
 
-def lod_bind_points(fields: AvatarFields, points: np.ndarray, chunk: int) -> np.ndarray:
+def lod_bind_points(
+    fields: AvatarFields, points: np.ndarray, chunk: int, rigid: np.ndarray | None = None
+) -> np.ndarray:
     """(V, 3) float32 a LOD's bind points in metres: exactly `LodRig.points` of `rig_lods`."""
-    canonical_m, bases = lod_bases(fields, points, chunk)
+    canonical_m, bases = lod_bases(fields, points, chunk, rigid)
     return bind_points(canonical_m, bases).astype(np.float32)
 
 
 def rig_lods(
-    fields: AvatarFields, lod_points: list[np.ndarray], chunk: int, rig_maps: RigMaps | None
+    fields: AvatarFields,
+    lod_points: list[np.ndarray],
+    chunk: int,
+    rig_maps: RigMaps | None,
+    rigid: list[np.ndarray] | None = None,
 ) -> tuple[Skeleton, list[LodRig]]:
     """Step 4: the skeleton at J(β) and, per LOD, skin weights, bind points and blendshapes.
 
@@ -237,14 +263,15 @@ def rig_lods(
         lod_points: (V_k, 3) float vertices of each LOD, model frame.
         chunk: points per network call.
         rig_maps: ARKit maps (None: no ARKit shapes).
+        rigid: per LOD, `rigid_joints` (eyeball vertices on their eye joint), or None.
 
     Returns:
         The `Skeleton` and one `LodRig` per LOD (asset frame, metres).
     """
     skeleton = skeleton_from_joints(fields.joints)
     rigs = []
-    for points in lod_points:
-        canonical_m, bases = lod_bases(fields, points, chunk)
+    for k, points in enumerate(lod_points):
+        canonical_m, bases = lod_bases(fields, points, chunk, None if rigid is None else rigid[k])
         rigs.append(rig_lod(canonical_m, bases, skeleton, rig_maps))
     return skeleton, rigs
 
@@ -409,7 +436,8 @@ def build_from_fields(
     locator = surface_locator(surface.points, surface.faces)
     clock.lap("fields")
 
-    skeleton, rigs = rig_lods(fields, [level.points for level in lods], settings.chunk, rig_maps)
+    rigid = [rigid_joints(level) for level in lods]
+    skeleton, rigs = rig_lods(fields, [level.points for level in lods], settings.chunk, rig_maps, rigid)
     clock.lap("rig")
 
     maps_dir = Path(out_dir) / "maps"

@@ -244,7 +244,7 @@ class GanheadFields:
         """(N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3) float32 of C at D(x, β), model units.
 
         E is scaled by the part field's `GANHead.expression_gate` (hair and clothing do not follow
-        expressions); eyeballs are rigid on their eye joint.
+        expressions); eyeball vertices are made rigid by their part (`pipeline.build.avatar.lod_bases`).
         """
         if len(points) == 0:
             return np.zeros((0, 5), np.float32), np.zeros((0, 3, 50), np.float32), np.zeros((0, 36, 3), np.float32)
@@ -256,11 +256,6 @@ class GanheadFields:
             return [b.weights, b.expr_dirs * gate, b.pose_dirs]
 
         w, e, p = self._chunks(points, run)
-        for eye, idx in self._rigid_eyes(points):  # eyeballs turn rigidly with their joint, nothing else
-            w[idx] = 0.0
-            w[idx, eye.joint] = 1.0
-            e[idx] = 0.0
-            p[idx] = 0.0
         return w, e, p
 
 

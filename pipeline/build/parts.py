@@ -6,10 +6,10 @@ With a model that has a part head (`pipeline.model.ganhead.GANHead.part_logits`)
 1. every vertex of the head component is labelled by the part head at D(x, β) and every face
    takes the majority of its corners; islands smaller than ``min_island`` faces join the part
    around them, so the border between skin and hair is one clean line;
-2. the skin inside each eyeball's sphere (the lid opening's cap and the bulge of the eyeball)
-   is cut away, and an explicit eyeball, a UV sphere with its pole on the gaze axis, takes its
-   place; the fields skin it rigidly to its eye joint and paint its iris
-   (`pipeline.build.fields.Eyeball`).
+2. the skin inside each eyeball's sphere (the bulge of the scans' eyeball and the socket behind
+   it, hidden by the eyeball) is cut away, and an explicit eyeball, a UV sphere with its pole on
+   the gaze axis, takes its place; it is skinned rigidly to its eye joint by its part and its
+   iris is painted by the fields (`pipeline.build.fields.Eyeball`).
 
 Everything is in the model frame (canonical-with-β space), like the `Surface` it works on.
 """
@@ -25,7 +25,7 @@ from pipeline.asset import AVATAR_PARTS
 from pipeline.build.fields import AvatarFields, Eyeball
 from pipeline.geometry.extract import Grid, Surface, compact, grid_around, is_watertight
 
-EYE_GAP_M = 0.0006  # skin closer than this to an eyeball's sphere is cut away, metres
+EYE_GAP_M = 0.0002  # skin this close to an eyeball's sphere (its bulge; the socket behind it) is cut, metres
 EYE_RINGS, EYE_SEGMENTS = 48, 96  # eyeball sphere resolution (pole to pole, around)
 MIN_ISLAND_FRACTION = 0.002  # part islands smaller than this share of the faces join their neighbours
 SKIN, LEFT_EYE, RIGHT_EYE = 0, 1, 2

@@ -71,6 +71,9 @@ class LodLevel:
         return out
 
 
+MIN_CLOSED_PART_SHARE = 0.03  # of a LOD's budget, for each separate closed part (eyeballs)
+
+
 def part_budgets(areas: Sequence[float], budget: int, min_faces: int = MIN_PART_FACES) -> list[int]:
     """Share a triangle budget between parts by area.
 
@@ -189,7 +192,10 @@ def simplify_parts(
     Args:
         points: (V, 3) float vertices.
         faces: (F, 3) int triangles.
-        part_ids: (F,) int part per face, in ``[0, n_parts)``; parts must not share vertices.
+        part_ids: (F,) int part per face, in ``[0, n_parts)``. Parts that share vertices (skin,
+            hair and clothing of one shell) are simplified together and their faces relabelled
+            by the nearest source face; a closed part alone (an eyeball) keeps at least
+            `MIN_CLOSED_PART_SHARE` of the budget, so it stays round.
         n_parts: number of parts.
         budget: total triangles.
         min_part_faces: floor per part.
@@ -202,22 +208,35 @@ def simplify_parts(
     f = np.asarray(faces, dtype=np.int64)
     parts = np.asarray(part_ids, dtype=np.int64)
     area = face_areas(p, f)
-    areas = [float(area[parts == k].sum()) for k in range(n_parts)]
-    budgets = part_budgets(areas, budget, min_part_faces)
+    groups = _vertex_sharing_groups(f, parts, n_parts, p.shape[0])
+    group_area = [float(sum(area[parts == k].sum() for k in g)) for g in groups]
+    shares = [max(min_part_faces, int(round(MIN_CLOSED_PART_SHARE * budget))) if len(g) == 1 and g[0] != 0 else 0
+              for g in groups]  # fmt: skip
+    budgets = part_budgets(group_area, budget, min_part_faces)
+    raised = [max(b, s) for b, s in zip(budgets, shares, strict=True)]
+    budgets = [max(min_part_faces, raised[0] - (sum(raised) - sum(budgets))), *raised[1:]]  # the shell pays
     out_p, out_f, out_part = [], [], []
     mapping = np.full(p.shape[0], -1, dtype=np.int64)
     offset = 0
-    for k in range(n_parts):
-        sel = parts == k
+    for group, target in zip(groups, budgets, strict=True):
+        sel = np.isin(parts, group)
         if not sel.any():
             continue
         used = np.unique(f[sel].reshape(-1))
         sub_p, sub_f = compact(p, f[sel])
-        lod_p, lod_f, sub_map = simplify_mesh(sub_p, sub_f, budgets[k])
+        lod_p, lod_f, sub_map = simplify_mesh(sub_p, sub_f, target)
         mapping[used] = sub_map + offset
         out_p.append(lod_p)
         out_f.append(lod_f + offset)
-        out_part.append(np.full(lod_f.shape[0], k, dtype=np.int32))
+        if len(group) == 1:
+            out_part.append(np.full(lod_f.shape[0], group[0], dtype=np.int32))
+        else:  # parts that share a border are simplified as one shell, then labelled by the nearest source face
+            from scipy.spatial import cKDTree
+
+            src_faces = f[sel]
+            tree = cKDTree(p[src_faces].mean(axis=1))
+            _, nearest = tree.query(lod_p[lod_f].mean(axis=1))
+            out_part.append(parts[sel][nearest].astype(np.int32))
         offset += lod_p.shape[0]
     if not out_p:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.int32), mapping
@@ -227,6 +246,31 @@ def simplify_parts(
         np.concatenate(out_part),
         mapping,
     )
+
+
+def _vertex_sharing_groups(faces: np.ndarray, parts: np.ndarray, n_parts: int, n_points: int) -> list[list[int]]:
+    """Parts grouped by shared vertices (skin, hair and clothing of one shell together; each eyeball alone)."""
+    owner = np.full(n_points, -1, np.int64)
+    parent = list(range(n_parts))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for k in range(n_parts):
+        verts = np.unique(faces[parts == k].reshape(-1))
+        if verts.size == 0:
+            continue
+        for other in np.unique(owner[verts]):
+            if other >= 0:
+                parent[find(int(other))] = find(k)
+        owner[verts] = k
+    groups: dict[int, list[int]] = {}
+    for k in range(n_parts):
+        groups.setdefault(find(k), []).append(k)
+    return sorted(groups.values(), key=lambda g: g[0])
 
 
 def build_lods(

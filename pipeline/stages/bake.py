@@ -53,7 +53,7 @@ class BakeStage(Stage):
         return BakeSettings(format=config.bake.format, padding=config.bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: BakeSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.build.avatar import bake_lod, lod_bind_points, lod_facts
+        from pipeline.build.avatar import bake_lod, lod_bind_points, lod_facts, rigid_joints
         from pipeline.build.textures import write_maps
         from pipeline.geometry.bake import surface_locator
         from pipeline.runner.stage import StageFailed
@@ -79,7 +79,7 @@ class BakeStage(Stage):
         out = []
         with one_torch_thread():
             fields = avatar_fields(ctx, codes)
-            binds = [lod_bind_points(fields, level.points, CHUNK) for level in lods]
+            binds = [lod_bind_points(fields, level.points, CHUNK, rigid_joints(level)) for level in lods]
         for level, layout, bind in zip(lods, layouts, binds, strict=True):
             _, maps = bake_lod(
                 level.points,

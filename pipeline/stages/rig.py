@@ -43,7 +43,7 @@ class RigStage(Stage):
 
     def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.asset import AvatarAsset
-        from pipeline.build.avatar import asset_metadata, lod_mesh, rig_lods, rig_maps_of
+        from pipeline.build.avatar import asset_metadata, lod_mesh, rig_lods, rig_maps_of, rigid_joints
         from pipeline.geometry.attributes import vertex_normals
         from pipeline.runner.asset_io import save_asset
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
@@ -58,7 +58,8 @@ class RigStage(Stage):
         rig_maps = rig_maps_of(ctx.resource("head_model"))
         with one_torch_thread():
             fields = avatar_fields(ctx, codes)
-            skeleton, rigs = rig_lods(fields, [level.points for level in lods], CHUNK, rig_maps)
+            rigid = [rigid_joints(level) for level in lods]
+            skeleton, rigs = rig_lods(fields, [level.points for level in lods], CHUNK, rig_maps, rigid)
         meshes = []
         for level, layout, rig, facts in zip(lods, layouts, rigs, baked, strict=True):
             files = {role: textures.path / rel for role, rel in facts["files"].items()}

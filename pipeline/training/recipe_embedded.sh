@@ -6,7 +6,7 @@
 # 1. synthetic dataset: 24 identities x 4 expressions (seed 0, 112 voxels per bust side, OBJ with a 512²
 #    texture so the face colours stay sharp, part labels per vertex)
 # 2. prepare: 30,000 near-surface + 30,000 uniform occupancy points and 30,000 surface samples per scan
-# 3. stage 1: anchored preset (G as a residual over the head model's template, a part head), 1300 steps x 4 scans (2000 + 250 points each, 40 % of the near-surface ones on
+# 3. stage 1: anchored preset (G as a residual over the head model's template, a part head), 600 steps x 4 scans (2000 + 250 points each, 40 % of the near-surface ones on
 #    the face), model frame fitted to the busts (--frame data: their shoulders are wider than the reference
 #    frame's [-1, 1]^3), Broyden from the LBS estimate of the inverse Jacobian with at most 15 steps, 2 torch
 #    threads; then C alone is refined for 800 steps on canonical-space pseudo-GT (--refine-bases,
@@ -31,7 +31,7 @@ mkdir -p "$WORK"
 IDENTITIES="${IDENTITIES:-24}"
 EXPRESSIONS="${EXPRESSIONS:-4}"
 POINTS="${POINTS:-30000}"
-STAGE1_STEPS="${STAGE1_STEPS:-1300}"
+STAGE1_STEPS="${STAGE1_STEPS:-600}"
 STAGE2_STEPS="${STAGE2_STEPS:-400}"
 REFINE_STEPS="${REFINE_STEPS:-0}"
 PRESET="${PRESET:-anchored}"

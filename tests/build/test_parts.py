@@ -9,9 +9,11 @@ import pytest
 import torch
 
 from pipeline.asset import AVATAR_PARTS
+from pipeline.build.avatar import lod_bases, rigid_joints
 from pipeline.build.fields import AvatarFields, Eyeball, ganhead_fields
 from pipeline.build.parts import bust_extraction, compose_parts, eyeball_mesh
 from pipeline.geometry.extract import extract_surface, is_watertight
+from pipeline.geometry.lod import LodLevel
 from pipeline.model.deformer import ModelFrame
 from pipeline.model.ganhead import GANHead
 from pipeline.model.head_model import load_head_model
@@ -118,10 +120,16 @@ def test_eyeball_points_are_rigid_on_their_eye_joint_and_painted(head):
     fields = ganhead_fields(model, np.zeros(k.dim_shape), np.zeros(k.dim_detail), np.zeros(k.dim_color))
     assert [e.part for e in fields.eyeballs] == ["left_eye", "right_eye"]
     eye = fields.eyeballs[0]
-    points, _ = eyeball_mesh(eye, rings=12, segments=16)
-    w, e, p = fields.bases(points.astype(np.float32))
-    np.testing.assert_array_equal(w, np.tile(np.eye(5)[3], (len(points), 1)))
-    assert np.abs(e).max() == 0.0 and np.abs(p).max() == 0.0
+    points, faces = eyeball_mesh(eye, rings=12, segments=16)
+    level = LodLevel(
+        "lod0", points.astype(np.float32), faces.astype(np.int32), np.full(len(faces), 1, np.int32),
+        ("skin", "left_eye"), len(faces), np.arange(len(points)), np.arange(len(points)),
+    )  # fmt: skip
+    rigid = rigid_joints(level)
+    assert (rigid == 3).all()
+    _, bases = lod_bases(fields, points, 4096, rigid)
+    np.testing.assert_array_equal(bases.weights, np.tile(np.eye(5)[3], (len(points), 1)))
+    assert np.abs(bases.expression).max() == 0.0 and np.abs(bases.pose).max() == 0.0
     colour, normal = fields.surface(points.astype(np.float32))
     assert colour[0].max() < 0.1  # the pupil at the front pole
     assert colour[-1].min() > 0.5  # white of the eye at the back
