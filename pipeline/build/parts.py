@@ -16,6 +16,7 @@ Everything is in the model frame (canonical-with-β space), like the `Surface` i
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -94,6 +95,45 @@ def eyeball_mesh(eye: Eyeball, rings: int = EYE_RINGS, segments: int = EYE_SEGME
     return points, np.concatenate(faces).astype(np.int64)
 
 
+EYE_BEHIND_LID_M = 0.0005  # an eyeball's front sits this far behind the lid surface on its gaze axis
+EYE_AXIS_M = 0.002  # skin within this distance of the gaze axis tells where the lids are
+
+
+def seat_eyeball(eye: Eyeball, skin_points: np.ndarray, scale: float) -> Eyeball:
+    """The eyeball moved along its gaze axis until its front lies just behind the lids.
+
+    The training scans paint the eyes on closed lids that lie a few millimetres in front of the
+    head model's eyeballs; seated there, the explicit eyeball fills the lid opening cut in front of
+    it. It stays rigid on its joint (an offset centre still turns with the joint).
+    """
+    d = np.asarray(skin_points, np.float64) - eye.centre
+    on_axis = (np.hypot(d[:, 0], d[:, 1]) < EYE_AXIS_M * scale) & (d[:, 2] > 0)
+    if not on_axis.any():
+        return eye
+    lid = float(d[on_axis, 2].max())  # the lids: the outermost skin on the axis (the socket lies inside)
+    shift = lid - EYE_BEHIND_LID_M * scale - eye.radius
+    if shift <= 0:
+        return eye
+    return dataclasses.replace(eye, centre=eye.centre + np.array([0.0, 0.0, shift]))
+
+
+EYE_OPENING = (0.72, 0.36)  # the lid opening's half width and half height, in eyeball radii
+EYE_OPENING_DEPTH_M = 0.003  # skin in front of the eyeball up to this far from its sphere is the opening
+
+
+def in_eye_opening(points: np.ndarray, eye: Eyeball, gap: float) -> np.ndarray:
+    """(N,) bool: points the eyeball replaces — inside its sphere (+ ``gap``, model units), or in front
+    of it within the lid opening (an ellipse around the gaze axis), where the scans' skin covers the
+    eye at the extraction's resolution."""
+    d = np.asarray(points, np.float64) - eye.centre
+    dist = np.linalg.norm(d, axis=1)
+    inside = dist < eye.radius + gap
+    a, b = EYE_OPENING[0] * eye.radius, EYE_OPENING[1] * eye.radius
+    depth = EYE_OPENING_DEPTH_M * (gap / EYE_GAP_M if EYE_GAP_M > 0 else 1.0)
+    front = (d[:, 2] > 0) & ((d[:, 0] / a) ** 2 + (d[:, 1] / b) ** 2 < 1.0) & (dist < eye.radius + depth)
+    return inside | front
+
+
 def smooth_face_labels(faces: np.ndarray, labels: np.ndarray, n_points: int, min_island: int) -> np.ndarray:
     """Face labels with islands (connected faces of one label) under ``min_island`` faces relabelled.
 
@@ -140,8 +180,9 @@ def compose_parts(surface: Surface, fields: AvatarFields) -> Surface:
     centroids = points[faces].mean(axis=1)
     keep = np.ones(len(faces), bool)
     gap = EYE_GAP_M * fields.frame.scale
+    fields.eyeballs[:] = [seat_eyeball(eye, points[np.unique(faces)], fields.frame.scale) for eye in fields.eyeballs]
     for eye in fields.eyeballs:
-        keep &= np.linalg.norm(centroids - eye.centre, axis=1) > eye.radius + gap
+        keep &= ~in_eye_opening(centroids, eye, gap)
     faces = faces[keep]
     used = np.unique(faces)
     vertex_labels = np.zeros(len(points), np.int64)
