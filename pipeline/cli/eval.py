@@ -189,6 +189,11 @@ def generate(
         help="A `ganhead run` output folder: also render its delivered lod0 assets from the front "
         "(REPORT_DIR/assets_front.png, 512² per asset).",
     ),
+    dataset: Path | None = typer.Option(
+        None,
+        "--dataset",
+        help="The training dataset (synth.json): hair families and skin tones by nearest training scan.",
+    ),
 ) -> None:
     from pipeline.eval.fit_eval import load_trained
     from pipeline.eval.generate_eval import GenerateSettings, evaluate_generation
@@ -211,7 +216,9 @@ def generate(
         jaw_open=jaw_open,
         picture_size=picture_size,
     )
-    report = evaluate_generation(trained, head, out, settings, heldout, assets)
+    if dataset is not None and not (dataset / "synth.json").is_file():
+        raise UserError(f"{dataset}: --dataset: no synth.json (the folder `ganhead data synth` wrote)")
+    report = evaluate_generation(trained, head, out, settings, heldout, assets, dataset)
     doc = report.document
     div, anim, cov = doc["diversity"], doc["animation"], doc["coverage"]
     n = len(anim["samples"])
@@ -226,6 +233,12 @@ def generate(
         f"animation: mouth {anim['mouth_passed']}/{n} (opening {num(anim['opening_mm'], 2)} mm), expression "
         f"{anim['expression_passed']}/{n} (face {num(anim['face_mm'], 2)} mm, hair {num(anim['hair_mm'], 2)} mm)"
     )
+    if doc.get("variety"):
+        v = doc["variety"]
+        _say(
+            f"variety: hair {v['hair_families']} (missing: {v['hair_families_missing'] or 'none'}); skin luminance "
+            f"span {v['skin_luminance']['span_ratio']:.2f} of the data's"
+        )
     if doc.get("assets"):
         _say(f"assets: {len(doc['assets']['files'])} rendered from the front → {out / doc['assets']['sheet']}")
     _say(f"report: {out / 'generate.json'}, {out / 'generate.md'}")

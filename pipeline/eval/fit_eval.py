@@ -136,6 +136,7 @@ class TrainedModel:
         path: the checkpoint file.
         step: training steps recorded in it.
         stage: training stage recorded in it.
+        scan_ids: the training scan of each code row.
     """
 
     model: GANHead
@@ -143,6 +144,7 @@ class TrainedModel:
     path: Path
     step: int = 0
     stage: int = 0
+    scan_ids: tuple[str, ...] = ()
 
 
 def load_trained(path: str | Path, head: HeadModel) -> TrainedModel:
@@ -154,7 +156,8 @@ def load_trained(path: str | Path, head: HeadModel) -> TrainedModel:
     from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
 
     ckpt = load_checkpoint(path)
-    return TrainedModel(model_from_checkpoint(ckpt, head), ckpt.code_stats, Path(path), ckpt.step, ckpt.stage)
+    model = model_from_checkpoint(ckpt, head)
+    return TrainedModel(model, ckpt.code_stats, Path(path), ckpt.step, ckpt.stage, tuple(ckpt.scan_ids))
 
 
 # ------------------------------------------------------------------------------------------ pieces

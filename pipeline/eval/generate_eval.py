@@ -489,6 +489,7 @@ def evaluate_generation(
     settings: GenerateSettings = GenerateSettings(),
     heldout: str | Path | None = None,
     assets: str | Path | None = None,
+    dataset: str | Path | None = None,
 ) -> GenerateReport:
     """Sample, measure and write ``generate.json``, ``generate.md`` and ``samples.png`` under ``out``.
 
@@ -500,6 +501,8 @@ def evaluate_generation(
         heldout: a dataset folder of held-out scans for coverage, or None.
         assets: a `ganhead run` output folder whose delivered lod0 assets are rendered from the
             front into ``assets_front.png`` (`pipeline.eval.asset_renders`), or None.
+        dataset: the training dataset (its ``synth.json``): hair families and skin tones of the
+            samples by nearest training code (`pipeline.eval.variety`), or None.
 
     Raises:
         UserError: the held-out folder does not exist or its index.csv is unreadable.
@@ -536,6 +539,12 @@ def evaluate_generation(
         vmax = 2.0 * (animation["template"]["face_mm"] or 1.0) * 1e-3
         save_png(out / SHEET_NAME, samples_sheet(samples, pictures, settings, vmax))
         doc["files"] = {"sheet": SHEET_NAME}
+    if dataset is not None:
+        from pipeline.eval.variety import training_facts, variety_report
+        from pipeline.model.sampling import sample_codes
+
+        drawn = sample_codes(trained.code_stats, settings.seed, settings.count, settings.truncation)
+        doc["variety"] = variety_report(trained.model, trained.scan_ids, drawn, training_facts(dataset))
     if assets is not None:
         from pipeline.eval.asset_renders import ASSET_SHEET_NAME, asset_sheet, find_assets
 
