@@ -12,7 +12,7 @@
 #    threads; then C alone is refined for 800 steps on canonical-space pseudo-GT (--refine-bases,
 #    pipeline/training/bases_refine.py) into WORK/run/stage1_bases/
 # 4. stage 2: the face-texture model (masked PCA of the scans unwrapped into the face atlas) is fitted in
-#    closed form, then 400 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
+#    closed form, then 300 steps x 4 scans (2000 surface points each, 40 % on the face), from the refined stage 1
 # 5. export the inference checkpoint (no optimiser state) to WORK/ganhead_small.safetensors, and sample a
 #    contact sheet (canonical and jaw-open views) to WORK/samples_sheet.png
 #
@@ -32,7 +32,7 @@ IDENTITIES="${IDENTITIES:-24}"
 EXPRESSIONS="${EXPRESSIONS:-4}"
 POINTS="${POINTS:-30000}"
 STAGE1_STEPS="${STAGE1_STEPS:-600}"
-STAGE2_STEPS="${STAGE2_STEPS:-400}"
+STAGE2_STEPS="${STAGE2_STEPS:-300}"
 REFINE_STEPS="${REFINE_STEPS:-0}"
 PRESET="${PRESET:-anchored}"
 # Stage 1 starts from the networks of the previous embedded checkpoint (small preset; its G, D, C and
