@@ -113,7 +113,7 @@ stamp "sample sheet"
 ganhead sample --count 8 --seed 0 --checkpoint "$WORK/ganhead_small.safetensors" --out "$WORK/samples" \
   --sheet "$WORK/samples_sheet.png" --resolution 80 --threads "$THREADS"
 cp "$WORK/run/stage1/losses.png" "$WORK/losses_stage1.png"
-cp "$WORK/run/stage1_bases/losses.png" "$WORK/losses_bases.png"
+[ -f "$WORK/run/stage1_bases/losses.png" ] && cp "$WORK/run/stage1_bases/losses.png" "$WORK/losses_bases.png"
 cp "$WORK/run/stage2/losses.png" "$WORK/losses_stage2.png"
 stamp "done"
 touch "$WORK/DONE"
