@@ -241,6 +241,15 @@ class TemplatePrior(nn.Module):
             self.register_buffer("uv_basis", torch.zeros(self.uv_components, 3, r, r, dtype=torch.float16))
             self.register_buffer("uv_coverage", torch.zeros(1, r, r))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        # the saved atlas is the one the texture model was fitted in: take its size, whatever this
+        # machine's xatlas would chart
+        for name in ("atlas_uvs", "atlas_uv_faces"):
+            key = prefix + name
+            if key in state_dict and hasattr(self, name) and getattr(self, name).shape != state_dict[key].shape:
+                setattr(self, name, torch.empty_like(state_dict[key]))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     @torch.no_grad()
     def build_(self) -> None:
         """Fill ``grid`` from the template (once per training run)."""

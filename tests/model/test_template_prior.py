@@ -109,3 +109,12 @@ def test_uv_path_paints_the_texture_near_the_template(anchored):
     with torch.no_grad():
         prior.uv_mean.fill_(0.5)
         prior.uv_coverage.zero_()
+
+
+def test_a_checkpoint_keeps_its_own_atlas_whatever_xatlas_charts_here(anchored):
+    """The texture model lives in the saved atlas: loading takes its size even if xatlas differs."""
+    state = anchored.state_dict()
+    state["template_prior.atlas_uvs"] = torch.rand(7, 2)
+    fresh = GANHead.from_preset("anchored", 2)
+    fresh.load_state_dict(state, strict=True)
+    assert torch.equal(fresh.template_prior.atlas_uvs, state["template_prior.atlas_uvs"])
