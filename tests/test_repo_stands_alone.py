@@ -3,8 +3,9 @@
 Scans every tracked text file (``git ls-files``, plus ``docs/*.md`` so a new note is checked before
 it is committed), skipping binary files and this file.
 
-- **Outside pointers**: ``../shared``, ``/work/shared``, ``reference §…``, a ``reference/…`` folder (not
-  inside a ``docs/`` or URL path) and the names of the notes that live outside the repository.
+- **Outside pointers**: the sibling folder of notes next to the checkout (by relative or absolute
+  path), section citations of those notes, their folder of reference notes (not inside a
+  ``docs/`` or URL path) and the notes' file names (`OUTSIDE` spells them out).
 - **Citations**: every ``docs/<name>.md §N`` (also ``§N, §M``, ``§N-M``) must name an existing doc
   whose headings (``## N. …``, ``### N.M …``) contain each section N; outside ``docs/`` a ``§`` must
   belong to such a citation, and inside a doc a bare ``§N`` must be one of that doc's own sections.
@@ -19,6 +20,8 @@ from functools import cache
 from pathlib import Path
 
 import pytest
+
+from pipeline.testing.tools import missing_tool
 
 ROOT = Path(__file__).resolve().parents[1]
 SELF = Path(__file__).resolve().relative_to(ROOT).as_posix()
@@ -43,13 +46,13 @@ HEADING = re.compile(rf"^#{{2,6}}\s+({_NUMBER})\.?\s", re.MULTILINE)
 
 def _files() -> list[str]:
     if shutil.which("git") is None:
-        pytest.skip("git is not installed")
+        missing_tool("git is not installed; the check walks `git ls-files`")
     try:
         out = subprocess.run(
             ["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True, timeout=60
         ).stdout.decode("utf-8")
     except subprocess.CalledProcessError:
-        pytest.skip(f"{ROOT} is not a git checkout")
+        missing_tool(f"{ROOT} is not a git checkout; the check walks `git ls-files`")
     names = {n for n in out.split("\0") if n}
     names |= {p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md")}
     return sorted(n for n in names if n != SELF and (ROOT / n).is_file())
@@ -143,17 +146,21 @@ def test_every_doc_has_numbered_sections() -> None:
         assert doc_sections(path.name), f"{path.relative_to(ROOT)}: no numbered headings (## 1. …, ### 1.1 …)"
 
 
+SHARED, REF = "sha" + "red", "refer" + "ence"
+
+
 @pytest.mark.parametrize(
     "line",
     [
-        "See `../shared/DESIGN.md` for the architecture.",
-        "Frames (reference/ganhead-architecture.md §4.1):",
-        "MODEL_SCALE = 6.0  # (reference §4.1)",
-        "Definitions (reference headmodel-and-data.md §6)",
-        "read /work/shared/reference/usd-ecosystem.md",
+        # written in pieces so that this file itself holds no pointer outside the repository
+        f"See `../{SHARED}/DESIGN.md` for the architecture.",
+        f"Frames ({REF}/ganhead-architecture.md §4.1):",
+        f"MODEL_SCALE = 6.0  # ({REF} §4.1)",
+        f"Definitions ({REF} headmodel-and-data.md §6)",
+        f"read /work/{SHARED}/{REF}/usd-ecosystem.md",
         "the ARKit list of usd-ecosystem.md",
-        "as shared/DESIGN.md says",
-        "the notes in shared/reference/ say so",
+        f"as {SHARED}/DESIGN.md says",
+        f"the notes in {SHARED}/{REF}/ say so",
     ],
 )
 def test_outside_pointers_are_found(line: str) -> None:
