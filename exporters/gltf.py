@@ -34,7 +34,15 @@ from exporters.gltf_morphs import (
     target_weights,
 )
 from pipeline import __version__
-from pipeline.asset import AvatarAsset, LodMesh, PartMesh, Skeleton, part_material_name, part_prim_name, split_parts
+from pipeline.asset import (
+    AvatarAsset,
+    LodMesh,
+    Skeleton,
+    part_material_name,
+    part_prim_name,
+    restrict_to_part,
+    split_parts,
+)
 from pipeline.errors import UserError
 from pipeline.geometry.attributes import vertex_normals
 from pipeline.geometry.tangents import split_seams, vertex_tangents
@@ -118,7 +126,7 @@ def export_glb(
     images: dict[str, int] = {}
     mesh_nodes: list[tuple[int, list[MorphTarget]]] = []
     for piece in split_parts(mesh):
-        part_targets = _restrict_targets(targets, mesh, piece)
+        part_targets = restrict_to_part(targets, mesh, piece)
         look = part_material_name(piece.part)
         if look not in materials:
             materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images)
@@ -137,23 +145,6 @@ def export_glb(
 
     path.parent.mkdir(parents=True, exist_ok=True)
     return gb.write(path)
-
-
-def _restrict_targets(targets: list[MorphTarget], lod: LodMesh, piece: PartMesh) -> list[MorphTarget]:
-    """The LOD's targets on one part's points (renumbered); targets that miss the part are left out."""
-    if piece.mesh is lod:
-        return targets
-    reach = {s.name for s in piece.mesh.blendshapes}
-    remap = np.full(lod.n_points, -1, np.int64)
-    remap[piece.source_points] = np.arange(len(piece.source_points))
-    out = []
-    for t in targets:
-        if t.source not in reach:
-            continue
-        idx = remap[np.asarray(t.point_indices, np.int64)]
-        keep = idx >= 0
-        out.append(MorphTarget(t.name, t.source, t.scale, np.asarray(t.offsets)[keep], idx[keep].astype(np.int32)))
-    return out
 
 
 def _part_mesh(

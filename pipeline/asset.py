@@ -257,3 +257,30 @@ def split_parts(lod: LodMesh) -> list[PartMesh]:
             )
         )
     return out
+
+
+def restrict_to_part(shapes: list[Any], lod: LodMesh, piece: PartMesh) -> list[Any]:
+    """A LOD's written shapes (each with ``source``, ``offsets``, ``point_indices``) on one part's points.
+
+    Shapes whose source does not reach the part are left out; the others keep only the part's
+    points, renumbered into it. The whole list comes back unchanged when the part is the LOD.
+    """
+    import dataclasses
+
+    if piece.mesh is lod:
+        return shapes
+    reach = {s.name for s in piece.mesh.blendshapes}
+    remap = np.full(lod.n_points, -1, np.int64)
+    remap[piece.source_points] = np.arange(len(piece.source_points))
+    out = []
+    for shape in shapes:
+        if shape.source not in reach:
+            continue
+        idx = remap[np.asarray(shape.point_indices, np.int64)]
+        keep = idx >= 0
+        out.append(
+            dataclasses.replace(
+                shape, offsets=np.asarray(shape.offsets)[keep], point_indices=idx[keep].astype(np.int32)
+            )
+        )
+    return out

@@ -33,7 +33,7 @@ from exporters.usd.lod_variants import author_lod_variants
 from exporters.usd.material import bind_material, define_skin_material
 from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
 from pipeline.animation.sequence import FlameSequence
-from pipeline.asset import AvatarAsset, LodMesh, PartMesh, part_material_name, part_prim_name, split_parts
+from pipeline.asset import AvatarAsset, LodMesh, part_material_name, part_prim_name, restrict_to_part, split_parts
 from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
@@ -142,23 +142,6 @@ def check_asset(asset: AvatarAsset) -> None:
         _check_lod(asset.asset_id, i, lod, n_joints)
 
 
-def restrict_shapes(shapes: list[ExportShape], lod: LodMesh, part: PartMesh) -> list[ExportShape]:
-    """The LOD's export shapes restricted to one part's points (renumbered); shapes that miss it are left out."""
-    if part.mesh is lod:
-        return shapes
-    reach = {s.name for s in part.mesh.blendshapes}
-    remap = np.full(lod.n_points, -1, np.int64)
-    remap[part.source_points] = np.arange(len(part.source_points))
-    out = []
-    for shape in shapes:
-        if shape.source not in reach:
-            continue
-        idx = remap[np.asarray(shape.point_indices, np.int64)]
-        keep = idx >= 0
-        out.append(ExportShape(shape.name, shape.source, shape.scale, shape.offsets[keep], idx[keep].astype(np.int32)))
-    return out
-
-
 def _write_textures(lod: LodMesh, folder: Path) -> dict[str, str]:
     rel: dict[str, str] = {}
     for role in TEXTURE_ROLES:
@@ -229,7 +212,7 @@ def build_stage(
         for piece in split_parts(lod):
             mesh = define_mesh(stage, geom.AppendChild(part_prim_name(piece.part)), piece.mesh)
             binding = bind_skin(mesh, skel_path, piece.mesh)
-            define_blendshapes(binding, restrict_shapes(written[name], lod, piece))
+            define_blendshapes(binding, restrict_to_part(written[name], lod, piece))
             mesh.GetPrim().CreateAttribute(PART_ATTR, Sdf.ValueTypeNames.Token, custom=True).Set(piece.part)
             look = part_material_name(piece.part)
             if look not in materials:
