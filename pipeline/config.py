@@ -17,6 +17,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from pipeline.errors import UserError
 
+SAMPLERS = ("mixture", "gaussian")  # how new avatars' codes are drawn (`pipeline.model.sampling`)
+DEFAULT_SAMPLER = "mixture"
+DEFAULT_TRUNCATION = 0.7  # t of `ganhead run`, `ganhead sample` and `ganhead eval generate`
+
 SCHEMA_PATH = Path("schemas") / "config.schema.json"  # relative to the repository root
 ID_DIGITS = 5  # avatar ids are <prefix>_<index>, the index zero-padded to this width (count ≤ 100000)
 
@@ -91,7 +95,15 @@ class SourceSettings(_Section):
     )
     scans: list[Path] = Field(default_factory=list, description="Scan files or folders to fit (mode: fit).")
     truncation: float = Field(
-        0.7, gt=0.0, le=2.0, description="Diversity factor: scales the latent distribution when sampling."
+        DEFAULT_TRUNCATION,
+        gt=0.0,
+        le=2.0,
+        description="Diversity factor: scales the latent distribution when sampling.",
+    )
+    sampler: Literal["mixture", "gaussian"] = Field(
+        DEFAULT_SAMPLER,
+        description="mixture: noise around the trained codes, a crowd covers them all (every hair family and "
+        "skin tone) before one repeats; gaussian: the paper's per-dimension Gaussian over the codes.",
     )
 
     @model_validator(mode="after")

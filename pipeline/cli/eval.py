@@ -25,6 +25,7 @@ from typing import Any
 import typer
 
 from pipeline.cli._common import console
+from pipeline.config import DEFAULT_SAMPLER, DEFAULT_TRUNCATION
 from pipeline.errors import UserError, WorkFailed
 
 app = typer.Typer(
@@ -176,7 +177,10 @@ def generate(
     heldout: Path | None = typer.Option(None, "--heldout", help="Held-out dataset folder for coverage."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
     seed: int = typer.Option(0, "--seed", min=0, help="Sampling seed."),
-    truncation: float = typer.Option(1.0, "--truncation", min=0.0, help="Factor on the codes' std."),
+    truncation: float = typer.Option(
+        DEFAULT_TRUNCATION, "--truncation", min=0.0, help="Diversity factor on the codes' spread."
+    ),
+    sampler: str = typer.Option(DEFAULT_SAMPLER, "--sampler", help="mixture or gaussian (as source.sampler)."),
     points: int = typer.Option(100_000, "--points", min=100, help="Metric samples per surface (CI: 10000)."),
     resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="Grid samples per axis of each mesh."),
     jaw_open: float = typer.Option(0.3, "--jaw-open", min=0.01, max=1.0, help="Jaw opening of the mouth check, rad."),
@@ -211,6 +215,7 @@ def generate(
         count=count,
         seed=seed,
         truncation=truncation,
+        sampler=sampler,
         points=points,
         resolution=resolution,
         jaw_open=jaw_open,

@@ -26,6 +26,7 @@ import typer
 
 from pipeline.atomic import atomic_path, atomic_write_text
 from pipeline.cli._common import console
+from pipeline.config import SourceSettings
 from pipeline.errors import UserError, WorkFailed
 
 app = typer.Typer(add_completion=False)
@@ -65,6 +66,7 @@ def _write_codes(path: Path, codes: Any, metadata: dict[str, Any], extra: dict[s
         save_file(tensors, str(tmp), metadata={"ganhead": json.dumps(metadata, sort_keys=True)})
 
 
+SOURCE_DEFAULTS = SourceSettings()  # the config's sampling defaults, shared with `ganhead run`
 JAW_OPEN = 0.35  # radians added to the canonical jaw for the sheet's second view
 
 
@@ -96,10 +98,12 @@ def _mesh(model: Any, codes: Any, resolution: int, betas: Any = None) -> Any:
     return extract_quick(model, codes, betas=betas, resolution=resolution)
 
 
-_SAMPLE_HELP = """Sample new avatars from a trained GANHead (per-dimension Gaussian over the trained codes,
-std scaled by --truncation) and write each one's canonical mesh with vertex colours as
-DIR/<id>/<id>.ply (metres). --interpolate A B --steps K instead writes K avatars along the line
-between two codes (a training scan id, #<row>, seed:<S> or mean). Deterministic for a seed."""
+_SAMPLE_HELP = """Sample new avatars from a trained GANHead (--sampler mixture: noise around the trained codes,
+gaussian: a per-dimension Gaussian over them; noise scaled by --truncation) and write each one's
+canonical mesh with vertex colours as DIR/<id>/<id>.ply (metres). Avatar i of --seed S is avatar i
+of `ganhead run` with batch.seed S and the same source settings. --interpolate A B --steps K
+instead writes K avatars along the line between two codes (a training scan id, #<row>, seed:<S>
+or mean). Deterministic for a seed."""
 
 
 @app.command("sample", help=_SAMPLE_HELP)
@@ -108,7 +112,12 @@ def sample(
     count: int = typer.Option(4, "--count", min=1, help="Avatars to sample."),
     seed: int = typer.Option(0, "--seed", min=0, help="Avatar i of seed S is the same whatever --count is."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
-    truncation: float = typer.Option(1.0, "--truncation", min=0.0, help="Diversity factor on the codes' std."),
+    truncation: float = typer.Option(
+        SOURCE_DEFAULTS.truncation, "--truncation", min=0.0, help="Diversity factor on the codes' spread."
+    ),
+    sampler: str = typer.Option(
+        SOURCE_DEFAULTS.sampler, "--sampler", help="mixture (around the trained codes) or gaussian (the paper's)."
+    ),
     interpolate: tuple[str, str] | None = typer.Option(
         None, "--interpolate", help="Two codes A B to interpolate between (scan id, #row, seed:S or mean)."
     ),
@@ -122,7 +131,7 @@ def sample(
 ) -> None:
     from pipeline.cli.train import set_threads
     from pipeline.model.extract_quick import write_ply
-    from pipeline.model.sampling import interpolate_codes, resolve_code, sample_codes, select
+    from pipeline.model.sampling import interpolate_codes, resolve_code, sample_betas, sample_codes, select
 
     set_threads(threads)
     ckpt, model, _, path = _load(checkpoint, flame_model)
@@ -133,9 +142,10 @@ def sample(
         ids = [f"interp_{k:03d}" for k in range(steps)]
         info = [{"interpolate": list(interpolate), "weight": k / (steps - 1)} for k in range(steps)]
     else:
-        codes = sample_codes(ckpt.code_stats, seed, count, truncation)
+        codes = sample_codes(ckpt.code_stats, seed, count, truncation, sampler=sampler)
+        betas = [sample_betas(seed, i, truncation) for i in range(count)]
         ids = [f"sample_s{seed}_{i:03d}" for i in range(count)]
-        info = [{"seed": seed, "index": i, "truncation": truncation} for i in range(count)]
+        info = [{"seed": seed, "index": i, "truncation": truncation, "sampler": sampler} for i in range(count)]
     out.mkdir(parents=True, exist_ok=True)
     records = []
     tiles, labels = [], []
@@ -148,7 +158,8 @@ def sample(
         folder.mkdir(exist_ok=True)
         ply = write_ply(folder / f"{avatar}.ply", model.frame.to_metres(mesh.vertices), mesh.faces, mesh.colors)
         meta = {"id": avatar, "checkpoint": str(path), "frame": "metres, neutral canonical pose", **info[k]}
-        _write_codes(folder / f"{avatar}_codes.safetensors", select(codes, k), meta)
+        extra = {} if interpolate is not None else {"betas": betas[k]}
+        _write_codes(folder / f"{avatar}_codes.safetensors", select(codes, k), meta, extra)
         records.append({**meta, "mesh": ply.relative_to(out).as_posix(), "vertices": len(mesh.vertices)})
         console.print(f"{avatar}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces → {ply}", markup=False)
     _write_json(out / "samples.json", {"checkpoint": str(path), "avatars": records})

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.atomic import atomic_write_text
+from pipeline.config import DEFAULT_SAMPLER, DEFAULT_TRUNCATION
 from pipeline.eval.fit_eval import TrainedModel, error_colors, machine_facts
 from pipeline.geometry.metrics import ColoredMesh, compare_meshes
 from pipeline.model.head_model import HeadModel
@@ -71,7 +72,8 @@ class GenerateSettings:
     Attributes:
         count: avatars to sample.
         seed: sampling seed (avatar i of seed S is the same whatever ``count`` is).
-        truncation: factor on the codes' std.
+        truncation: diversity factor on the codes' spread.
+        sampler: `pipeline.model.sampling.SAMPLERS` (avatar i is avatar i of ``ganhead run`` with this seed).
         points: metric samples per surface.
         resolution: grid samples per axis of the extracted meshes.
         jaw_open: radians the jaw opens beyond the canonical pose in the mouth check.
@@ -82,7 +84,8 @@ class GenerateSettings:
 
     count: int = 8
     seed: int = 0
-    truncation: float = 1.0
+    truncation: float = DEFAULT_TRUNCATION
+    sampler: str = DEFAULT_SAMPLER
     points: int = 100_000
     resolution: int = 80
     jaw_open: float = 0.3
@@ -124,7 +127,9 @@ def draw_samples(trained: TrainedModel, settings: GenerateSettings) -> tuple[lis
     from pipeline.model.sampling import sample_codes, select
 
     model = trained.model
-    codes = sample_codes(trained.code_stats, settings.seed, settings.count, settings.truncation)
+    codes = sample_codes(
+        trained.code_stats, settings.seed, settings.count, settings.truncation, sampler=settings.sampler
+    )
     samples, failed = [], []
     for k in range(settings.count):
         sid = f"sample_s{settings.seed}_{k:03d}"
@@ -543,7 +548,9 @@ def evaluate_generation(
         from pipeline.eval.variety import training_facts, variety_report
         from pipeline.model.sampling import sample_codes
 
-        drawn = sample_codes(trained.code_stats, settings.seed, settings.count, settings.truncation)
+        drawn = sample_codes(
+            trained.code_stats, settings.seed, settings.count, settings.truncation, sampler=settings.sampler
+        )
         doc["variety"] = variety_report(trained.model, trained.scan_ids, drawn, training_facts(dataset))
     if assets is not None:
         from pipeline.eval.asset_renders import ASSET_SHEET_NAME, asset_sheet, find_assets

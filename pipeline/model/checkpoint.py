@@ -210,7 +210,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
         stats = CodeStatistics.from_tensors(
             {k[len("stats/") :]: v for k, v in tensors.items() if k.startswith("stats/")}
-        )
+        ).with_rows(model_state)
         optim_state: dict[int, dict[str, torch.Tensor]] = {}
         for k, v in tensors.items():
             if k.startswith("optim/"):

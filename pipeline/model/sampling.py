@@ -1,28 +1,45 @@
-"""New avatars from a trained GANHead: per-dimension Gaussian codes and code interpolation.
+"""New avatars from a trained GANHead: codes drawn from the trained code tables, and interpolation.
 
-Sampling follows docs/model.md §5.5: a Gaussian per code dimension, fitted to
-the trained embedding table (mean and population std over its rows), scaled by a diversity /
-truncation factor ``t``: ``z = mean + t · std · ε``. Unlike upstream (docs/model.md §9.2), each table
-(z_shape, z_detail, z_color) gets its own draw ``ε``, so colour is independent of detail.
+Two samplers (docs/model.md §5.5), both deterministic in (batch seed S, avatar index i) alone:
 
-Determinism: avatar ``i`` of a batch with seed ``S`` draws from a CPU generator seeded by
-``SeedSequence([S, i])``, so its codes depend only on (S, i) and the statistics, not on how many
-avatars are sampled or on the device. Interpolation is a plain lerp between two codes
-(gDNA's intended mode), endpoints included.
+- ``mixture`` (the default): a kernel density over the trained codes. Avatar i starts from an
+  *anchor* row of each table and adds Gaussian noise of ``t · KERNEL_WIDTH · std`` per dimension:
+  ``z = row + t · h · std · ε``. The shape anchor (z_shape, z_detail) and the colour anchor (z_color)
+  are picked separately, each by a farthest-point order over the table's whitened rows that starts at
+  a row chosen by S; avatar i takes the order's entry ``i mod N``. A crowd of N avatars therefore
+  covers the trained codes (every hair family, every skin tone of the data) before any anchor
+  repeats, and colour stays independent of shape.
+- ``gaussian``: the paper's sampler, a Gaussian per code dimension fitted to the tables (mean and
+  population std over their rows): ``z = mean + t · std · ε``. In the code dimensions of a small
+  model this draws near the mean, so most samples share the commonest hairstyle.
+
+``t`` is the diversity / truncation factor. Unlike upstream (docs/model.md §9.2), each table
+(z_shape, z_detail, z_color) gets its own draw ``ε``, so colour is independent of detail. Avatar
+i of seed S draws ε from a CPU generator seeded by ``SeedSequence([S, i])``, so its codes depend
+only on (S, i) and the tables, not on how many avatars are sampled, on the device or on the command
+(``ganhead run``, ``ganhead sample`` and ``ganhead eval generate`` give the same avatar). Its
+identity β (`sample_betas`) is drawn from (S, i) too. Interpolation is a plain lerp between two
+codes (gDNA's intended mode), endpoints included.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from pipeline.config import DEFAULT_SAMPLER, SAMPLERS
 from pipeline.errors import UserError
 from pipeline.model.ganhead import GANHead, LatentCodes
 
 TABLES = ("z_shape", "z_detail", "z_color")
+KERNEL_WIDTH = 0.5  # h: the mixture's noise, as a fraction of each dimension's std over the rows
+ANCHOR_STREAM = 0x51A7  # salt of the generator that picks the first anchor of a seed's order
+BETAS_CLIP = 2.5  # |ε| bound of the β draw (as `pipeline.data.synth.params`)
+BETAS_STREAM = 2  # the β generator is numpy's default_rng([S, i, BETAS_STREAM])
 
 
 @dataclass(frozen=True)
@@ -33,11 +50,14 @@ class CodeStatistics:
         mean: table name → (n,) float32 mean over the table's rows.
         std: table name → (n,) float32 population std over the rows.
         count: rows the statistics were computed from.
+        rows: table name → (N, n) float32 the trained codes themselves (the mixture's anchors);
+            None when only the statistics are known.
     """
 
     mean: dict[str, torch.Tensor]
     std: dict[str, torch.Tensor]
     count: int
+    rows: dict[str, torch.Tensor] | None = None
 
     @classmethod
     def from_model(cls, model: GANHead) -> CodeStatistics:
@@ -47,7 +67,11 @@ class CodeStatistics:
             weight = getattr(model, name).weight.detach().to("cpu", torch.float32)
             mean[name] = weight.mean(dim=0)
             std[name] = weight.std(dim=0, correction=0)
-        return cls(mean=mean, std=std, count=model.n_codes)
+        return cls(mean=mean, std=std, count=model.n_codes, rows=_rows(model.state_dict()))
+
+    def with_rows(self, model_state: dict[str, torch.Tensor]) -> CodeStatistics:
+        """These statistics with the trained code rows of a model state dict (``z_shape.weight`` …)."""
+        return dataclasses.replace(self, rows=_rows(model_state))
 
     def as_tensors(self) -> dict[str, torch.Tensor]:
         """``{"<table>/mean", "<table>/std", "count"}`` for a checkpoint."""
@@ -83,37 +107,92 @@ def avatar_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed((int(state[0]) | (int(state[1]) << 32)) & ((1 << 63) - 1))
 
 
-def sample_codes(stats: CodeStatistics, seed: int, count: int, truncation: float = 1.0, start: int = 0) -> LatentCodes:
+def _rows(model_state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | None:
+    try:
+        return {name: model_state[f"{name}.weight"].detach().to("cpu", torch.float32) for name in TABLES}
+    except KeyError:
+        return None
+
+
+def anchor_order(rows: torch.Tensor, seed: int, salt: int) -> np.ndarray:
+    """(N,) int64 row indices in farthest-point order over the whitened ``rows``.
+
+    The first index is drawn from ``default_rng([seed, ANCHOR_STREAM, salt])``; each next one is the
+    row farthest (in per-dimension std units) from all rows taken so far, ties to the lower index.
+    """
+    x = rows.to(torch.float64).numpy()
+    x = (x - x.mean(axis=0)) / np.maximum(x.std(axis=0), 1e-8)
+    n = len(x)
+    first = int(np.random.default_rng([int(seed), ANCHOR_STREAM, int(salt)]).integers(n))
+    order = [first]
+    dist = ((x - x[first]) ** 2).sum(axis=1)
+    for _ in range(n - 1):
+        nxt = int(np.argmax(dist))
+        order.append(nxt)
+        dist = np.minimum(dist, ((x - x[nxt]) ** 2).sum(axis=1))
+    return np.asarray(order, dtype=np.int64)
+
+
+def sample_codes(
+    stats: CodeStatistics,
+    seed: int,
+    count: int,
+    truncation: float = 1.0,
+    start: int = 0,
+    sampler: str = DEFAULT_SAMPLER,
+) -> LatentCodes:
     """Draw ``count`` avatars' codes (avatars ``start .. start + count − 1`` of seed ``seed``).
 
     Args:
-        stats: the trained codes' statistics.
+        stats: the trained codes' statistics (and rows, for the mixture).
         seed: batch seed (≥ 0).
         count: number of avatars B.
-        truncation: diversity factor t ≥ 0 on the std (1 = the fitted Gaussian, 0 = the mean).
+        truncation: diversity factor t ≥ 0 on the noise (0 = the anchors, or the mean for ``gaussian``).
         start: index of the first avatar.
+        sampler: one of `SAMPLERS` (see the module docstring).
 
     Returns:
         `LatentCodes` with (B, n_s), (B, n_d), (B, n_c) float32 CPU tensors.
 
     Raises:
-        UserError: negative truncation, seed or count.
+        UserError: negative truncation, seed or count; an unknown sampler; a mixture without rows.
     """
     if truncation < 0:
         raise UserError(f"--truncation {truncation}: expected ≥ 0")
     if count < 0:
         raise UserError(f"--count {count}: expected ≥ 0")
+    if sampler not in SAMPLERS:
+        raise UserError(f"sampler {sampler!r}: expected one of {', '.join(SAMPLERS)}")
+    if sampler == "mixture" and not stats.rows:
+        raise UserError("sampler 'mixture': the checkpoint's code tables are missing (use sampler 'gaussian')")
+    anchors: dict[str, np.ndarray] = {}
+    if sampler == "mixture" and count:
+        shape_order = anchor_order(stats.rows["z_shape"], seed, 0)
+        colour_order = anchor_order(stats.rows["z_color"], seed, 1)
+        anchors = {"z_shape": shape_order, "z_detail": shape_order, "z_color": colour_order}
     rows: dict[str, list[torch.Tensor]] = {name: [] for name in TABLES}
     for i in range(start, start + count):
         gen = avatar_generator(seed, i)
         for name in TABLES:  # one independent draw per table, in this fixed order
             eps = torch.randn(stats.mean[name].shape[0], generator=gen, dtype=torch.float64).to(torch.float32)
-            rows[name].append(stats.mean[name] + truncation * stats.std[name] * eps)
+            if anchors:
+                table = stats.rows[name]
+                centre = table[int(anchors[name][i % len(table)])]
+                rows[name].append(centre + truncation * KERNEL_WIDTH * stats.std[name] * eps)
+            else:
+                rows[name].append(stats.mean[name] + truncation * stats.std[name] * eps)
     dims = stats.dims()
     stacked = [
         torch.stack(rows[name]) if rows[name] else torch.zeros(0, d) for name, d in zip(TABLES, dims, strict=True)
     ]
     return LatentCodes(*stacked)
+
+
+def sample_betas(seed: int, index: int, truncation: float, betas_std: float = 1.0, n_betas: int = 100) -> np.ndarray:
+    """(100,) float64 identity β of avatar ``index`` of seed ``seed``: clipped N(0, (t · betas_std)²), rest 0."""
+    rng = np.random.default_rng([int(seed), int(index), BETAS_STREAM])
+    eps = np.clip(rng.standard_normal(n_betas), -BETAS_CLIP, BETAS_CLIP)
+    return np.pad(truncation * betas_std * eps, (0, 100 - n_betas))
 
 
 def mean_codes(stats: CodeStatistics) -> LatentCodes:

@@ -1,4 +1,4 @@
-"""Sampling: per-dimension Gaussian codes, deterministic per seed, truncation, interpolation, quick mesh."""
+"""Sampling: the mixture over the trained codes, the per-dimension Gaussian, deterministic per seed, truncation, interpolation, quick mesh."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def model() -> GANHead:
 def test_codes_follow_the_per_dimension_statistics(model):
     stats = CodeStatistics.from_model(model)
     assert torch.allclose(stats.mean["z_color"], model.z_color.weight.mean(dim=0))
-    codes = sample_codes(stats, seed=1, count=4000)
+    codes = sample_codes(stats, seed=1, count=4000, sampler="gaussian")
     for name in ("z_shape", "z_detail", "z_color"):
         drawn = getattr(codes, name)
         assert torch.allclose(drawn.mean(dim=0), stats.mean[name], atol=0.08)
@@ -67,9 +67,9 @@ def test_samples_are_deterministic_for_a_seed_and_differ_between_seeds(model):
 
 def test_truncation_shrinks_the_spread(model):
     stats = CodeStatistics.from_model(model)
-    full = sample_codes(stats, seed=3, count=500, truncation=1.0)
-    half = sample_codes(stats, seed=3, count=500, truncation=0.5)
-    zero = sample_codes(stats, seed=3, count=2, truncation=0.0)
+    full = sample_codes(stats, seed=3, count=500, truncation=1.0, sampler="gaussian")
+    half = sample_codes(stats, seed=3, count=500, truncation=0.5, sampler="gaussian")
+    zero = sample_codes(stats, seed=3, count=2, truncation=0.0, sampler="gaussian")
     for name in ("z_shape", "z_detail", "z_color"):
         spread_full = (getattr(full, name) - stats.mean[name]).std()
         spread_half = (getattr(half, name) - stats.mean[name]).std()
@@ -77,6 +77,53 @@ def test_truncation_shrinks_the_spread(model):
         assert torch.allclose(getattr(zero, name), stats.mean[name].expand(2, -1))
     with pytest.raises(UserError):
         sample_codes(stats, seed=3, count=1, truncation=-1.0)
+
+
+def nearest_rows(table: torch.Tensor, drawn: torch.Tensor) -> list[int]:
+    return torch.cdist(drawn, table).argmin(dim=1).tolist()
+
+
+def test_a_mixture_crowd_covers_every_trained_code_before_repeating(model):
+    stats = CodeStatistics.from_model(model)
+    trained = {t: getattr(model, t).weight.detach() for t in ("z_shape", "z_detail", "z_color")}
+    # t = 0 gives the anchors themselves: twice the six trained rows, each once per round
+    exact = sample_codes(stats, seed=5, count=12, truncation=0.0)
+    shape_rows = nearest_rows(trained["z_shape"], exact.z_shape)
+    colour_rows = nearest_rows(trained["z_color"], exact.z_color)
+    assert torch.equal(exact.z_shape, trained["z_shape"][shape_rows])
+    assert sorted(shape_rows[:6]) == list(range(6)) and sorted(colour_rows[:6]) == list(range(6))
+    assert shape_rows[6:] == shape_rows[:6]
+    # detail follows its shape anchor; colour is picked on its own
+    assert torch.equal(exact.z_detail, trained["z_detail"][shape_rows])
+    assert colour_rows != shape_rows
+    # the default t adds noise of t · h of each dimension's spread around the anchors
+    crowd = sample_codes(stats, seed=5, count=12)
+    noise = (crowd.z_shape - trained["z_shape"][shape_rows]) / stats.std["z_shape"]
+    assert 0.2 < float(noise.std()) < 0.5  # 0.7 · 0.5
+    assert not torch.allclose(crowd.z_shape[0], crowd.z_shape[6])
+    # a different seed starts the order elsewhere
+    other = nearest_rows(trained["z_shape"], sample_codes(stats, seed=6, count=6, truncation=0.0).z_shape)
+    assert sorted(other) == list(range(6)) and other != shape_rows[:6]
+
+
+def test_the_gaussian_sampler_collapses_a_crowd_where_the_mixture_does_not():
+    """Codes of many scans in many dimensions: Gaussian draws are nearest to few rows."""
+    gen = torch.Generator().manual_seed(0)
+    rows = torch.randn(40, 64, generator=gen) * 2.0
+    stats = CodeStatistics(
+        mean={t: rows.mean(0) for t in ("z_shape", "z_detail", "z_color")},
+        std={t: rows.std(0, correction=0) for t in ("z_shape", "z_detail", "z_color")},
+        count=40,
+        rows={t: rows for t in ("z_shape", "z_detail", "z_color")},
+    )
+    gaussian = set(nearest_rows(rows, sample_codes(stats, 0, 40, sampler="gaussian").z_shape))
+    mixture = set(nearest_rows(rows, sample_codes(stats, 0, 40).z_shape))
+    assert len(mixture) == 40 and len(gaussian) < 30
+    without_rows = CodeStatistics(mean=stats.mean, std=stats.std, count=40)
+    with pytest.raises(UserError, match="gaussian"):
+        sample_codes(without_rows, 0, 1)
+    with pytest.raises(UserError, match="sampler"):
+        sample_codes(stats, 0, 1, sampler="uniform")
 
 
 def test_interpolation_runs_between_the_named_codes(model):

@@ -174,3 +174,36 @@ def test_a_missing_checkpoint_is_one_line_naming_it(cli_main, tmp_path: Path, ca
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "source.mode: sample" in err and str(absent) in err and "model.checkpoint" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_ganhead_sample_draws_the_avatars_of_ganhead_run(sample_run: Path, checkpoint: Path, cli_main, tmp_path):
+    """Same seed and source settings → the same codes and β, whichever command drew them."""
+    from safetensors.numpy import load_file
+
+    from pipeline.runner.asset_io import load_arrays
+
+    out = tmp_path / "samples"
+    assert (
+        cli_main(
+            [
+                "sample",
+                "--count",
+                "2",
+                "--seed",
+                "0",
+                "--checkpoint",
+                str(checkpoint),
+                "--out",
+                str(out),
+                "--resolution",
+                "16",
+            ]
+        )
+        == 0
+    )
+    for a in manifest(sample_run)["avatars"]:
+        run_codes, facts = load_arrays(sample_run / a["artifacts"]["codes"]["path"], "codes")
+        assert facts["sampler"] == "mixture" and facts["truncation"] == 0.7
+        drawn = load_file(str(out / f"sample_s0_{a['index']:03d}" / f"sample_s0_{a['index']:03d}_codes.safetensors"))
+        for key in ("z_shape", "z_detail", "z_color", "betas"):
+            assert (drawn[key] == run_codes[key].astype("float32")).all(), key

@@ -39,27 +39,32 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-def _sample(config: Config, tmp_path: Path, settings: SampleSettings, seed: int) -> dict[str, np.ndarray]:
+def _sample(config: Config, tmp_path: Path, settings: SampleSettings, index: int = 0) -> dict[str, np.ndarray]:
     model = model_files(config)
     spec = avatar_specs(config)[0]
-    work = tmp_path / f"sample_{seed}_{settings.truncation}"
-    ctx = StageContext(type(spec)(spec.id, spec.index, seed, spec.source), work, model.hash, model.resources())
+    work = tmp_path / f"sample_{settings.batch_seed}_{index}_{settings.truncation}_{settings.sampler}"
+    ctx = StageContext(type(spec)(spec.id, index, spec.seed, spec.source), work, model.hash, model.resources())
     SampleStage().run({}, settings, ctx)
     arrays, facts = load_arrays(work / "codes", "codes")
-    assert facts["seed"] == seed and facts["source"] == "sample"
+    assert facts["batch_seed"] == settings.batch_seed and facts["index"] == index and facts["source"] == "sample"
     return arrays
 
 
-def test_sampled_codes_depend_on_the_seed_and_shrink_with_truncation(tiny_sample: Config, tmp_path: Path):
-    a = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7), 11)
-    again = _sample(tiny_sample, tmp_path / "again", SampleSettings(truncation=0.7), 11)
-    other = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7), 12)
-    mean = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.0), 11)
+def test_sampled_codes_depend_on_seed_and_index_and_shrink_with_truncation(tiny_sample: Config, tmp_path: Path):
+    a = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7, batch_seed=11))
+    again = _sample(tiny_sample, tmp_path / "again", SampleSettings(truncation=0.7, batch_seed=11))
+    other = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7, batch_seed=12))
+    next_one = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.7, batch_seed=11), index=1)
     assert all(np.array_equal(a[k], again[k]) for k in a)
-    assert not np.array_equal(a["z_shape"], other["z_shape"]) and not np.array_equal(a["betas"], other["betas"])
+    for b in (other, next_one):
+        assert not np.array_equal(a["z_shape"], b["z_shape"]) and not np.array_equal(a["betas"], b["betas"])
     assert a["betas"].shape == (100,) and 0 < np.abs(a["betas"]).max() <= 0.7 * 2.5 + 1e-9
-    assert not mean["betas"].any()  # t = 0: the mean codes in FLAME's mean shape
     trained = model_files(tiny_sample).resources()["ganhead"]()
+    # t = 0: a trained code (the mixture's anchor), or the mean codes (gaussian), in FLAME's mean shape
+    anchor = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.0, batch_seed=11))
+    assert not anchor["betas"].any()
+    assert (trained.code_stats.rows["z_shape"].numpy() == anchor["z_shape"]).all(axis=1).any()
+    mean = _sample(tiny_sample, tmp_path, SampleSettings(truncation=0.0, batch_seed=11, sampler="gaussian"))
     np.testing.assert_array_equal(mean["z_shape"], trained.code_stats.mean["z_shape"].numpy())
 
 
