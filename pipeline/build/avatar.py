@@ -65,6 +65,8 @@ class BuildSettings:
         margin: extraction cube side / largest extent of the canonical FLAME (reference: 1.1).
         near: MISE refinement margin around the iso-level at the coarsest level, logit units.
         dilation: MISE active-cell dilation per level, cells.
+        final_dilation: the dilation of MISE's last level (the surface is known there; 0 refines only
+            the cells around it, about 40 % fewer evaluations for under 0.1 cell of change).
         min_part_fraction: extra components (eyes) are kept when their area ≥ this × the head's.
         sample_at: ``grid``: bake from a per-face lattice at the extraction grid's spacing
             (or the texel size, whichever is coarser); ``texels``: project every texel.
@@ -79,10 +81,11 @@ class BuildSettings:
     margin: float = 1.1
     near: float = DEFAULT_NEAR
     dilation: int = 1
+    final_dilation: int = 0
     min_part_fraction: float = 0.005
     sample_at: Literal["grid", "texels"] = "grid"
     max_chart_fraction: float = DEFAULT_MAX_CHART_FRACTION
-    chunk: int = 65_536
+    chunk: int = 8_192
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -180,7 +183,7 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
     Args:
         fields: the avatar's fields (occupancy, FLAME vertices and eye anchors, model frame).
         settings: ``extract`` (resolution, MISE start), ``margin``, ``near``, ``dilation``,
-            ``min_part_fraction``, ``chunk``.
+            ``final_dilation``, ``min_part_fraction``, ``chunk``.
 
     Returns:
         The `Surface` (model frame); empty arrays when the occupancy has no surface in the grid.
@@ -197,6 +200,7 @@ def extract_canonical(fields: AvatarFields, settings: BuildSettings) -> Surface:
         start=ext.mise_start,
         near=settings.near,
         dilation=settings.dilation,
+        final_dilation=settings.final_dilation,
         min_part_fraction=settings.min_part_fraction,
         anchors=fields.anchors,
         drop_unanchored=bool(fields.anchors),  # blobs in empty space are not parts; eyeballs are

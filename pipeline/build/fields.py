@@ -22,14 +22,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from pipeline.geometry.bake import interpolate, locate, surface_locator
 from pipeline.model.deformer import ModelFrame
 from pipeline.model.flame import FlameLayer, canonical_pose
 from pipeline.model.ganhead import GANHead
+from pipeline.model.generator import sample_volume
 from pipeline.model.head_model import N_IDENTITY_TOTAL, HeadModel
+from pipeline.model.inference import ROWS, FoldedLinear, FoldedMLP
+from pipeline.model.presets import N_EXPRESSION, POSE_FEATURE_DIM
 
-DEFAULT_CHUNK = 65_536
+DEFAULT_CHUNK = ROWS  # points per network call (`pipeline.model.inference.ROWS`: cache-sized row blocks)
 EYES = ("left_eye", "right_eye")
 LEFT_EYE_JOINT, RIGHT_EYE_JOINT = 3, 4
 
@@ -144,6 +148,7 @@ class GanheadFields:
 
         self.z_shape, self.z_detail, self.z_color = tensor(z_shape), tensor(z_detail), tensor(z_color)
         self.beta_t = tensor(self.betas)
+        self._folded: _FoldedNets | None = None
         with torch.no_grad():
             self.volume = model.feature_volume(self.z_shape)
             self.thetas = model.subject(self.beta_t).thetas
@@ -185,25 +190,30 @@ class GanheadFields:
         """(N, 3) model-frame points → (N,) int32 argmax of the part head at D(x, β)."""
         if len(points) == 0:
             return np.zeros(0, np.int32)
+        net = self._net()
 
         def run(x: torch.Tensor) -> list[torch.Tensor]:
-            occ = self.model.occupancy(self.model.neutral(x, self.beta_t), self.volume)
-            return [self.model.part_logits(occ.feature).argmax(dim=-1).to(torch.float32)]
+            _, feature = net.occupancy(net.neutral(x))
+            return [net.part(feature).argmax(dim=-1).to(torch.float32)]
 
         return self._chunks(points, run)[0].astype(np.int32)
+
+    def _net(self) -> _FoldedNets:
+        if self._folded is None:
+            self._folded = _FoldedNets(self.model, self.volume, self.z_detail, self.z_color, self.thetas, self.beta_t)
+        return self._folded
 
     def _rigid_eyes(self, points: np.ndarray) -> list[tuple[Eyeball, np.ndarray]]:
         return [(eye, np.nonzero(eye.contains(points))[0]) for eye in self.fields.eyeballs]
 
-    def _points(self, points: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(points, dtype=np.float32), device=self.device).to(self.dtype)[None]
-
     def _chunks(self, points: np.ndarray, fn: Callable[[torch.Tensor], list[torch.Tensor]]) -> list[np.ndarray]:
+        """``fn`` on (n, 3) row blocks of ``points`` (n ≤ ``chunk``), its outputs concatenated."""
+        pts = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
         parts: list[list[np.ndarray]] = []
         with torch.inference_mode():
-            for s in range(0, len(points), self.chunk):
-                outs = fn(self._points(points[s : s + self.chunk]))
-                parts.append([o[0].float().cpu().numpy() for o in outs])
+            for s in range(0, len(pts), self.chunk):
+                outs = fn(pts[s : s + self.chunk].to(device=self.device, dtype=self.dtype))
+                parts.append([o.float().cpu().numpy() for o in outs])
         if not parts:
             return []
         return [np.concatenate([p[k] for p in parts]) for k in range(len(parts[0]))]
@@ -212,19 +222,18 @@ class GanheadFields:
         """(N, 3) float32 model-frame points → (N,) float32 logits of G at D(x, β)."""
         if len(points) == 0:
             return np.zeros(0, np.float32)
-        return self._chunks(points, lambda x: [self.model.canonical_occupancy(x, self.beta_t, self.volume).logit])[0]
+        net = self._net()
+        return self._chunks(points, lambda x: [net.occupancy(net.neutral(x), feature=False)[0]])[0]
 
     def surface(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) points → (N, 3) colour in [0, 1] and (N, 3) unit detail normals (one G, N, T pass)."""
         if len(points) == 0:
             return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+        net = self._net()
 
         def run(x: torch.Tensor) -> list[torch.Tensor]:
-            x_n = self.model.neutral(x, self.beta_t)
-            occ = self.model.occupancy(x_n, self.volume)
-            nrm = self.model.normal(x_n, self.z_detail, occ.feature)
-            rgb = self.model.color(x_n, self.z_color, self.thetas, occ.feature, nrm.feature)
-            return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), nrm.normal]
+            rgb, normal = net.surface(net.neutral(x))
+            return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), normal]
 
         color, normal = self._chunks(points, run)
         for eye, idx in self._rigid_eyes(points):
@@ -248,15 +257,104 @@ class GanheadFields:
         """
         if len(points) == 0:
             return np.zeros((0, 5), np.float32), np.zeros((0, 3, 50), np.float32), np.zeros((0, 36, 3), np.float32)
+        net = self._net()
 
         def run(x: torch.Tensor) -> list[torch.Tensor]:
-            x_n = self.model.neutral(x, self.beta_t)
-            b = self.model.deformer.bases(x_n)
-            gate = self.model.expression_gate(x_n, self.volume)[..., None, None]
-            return [b.weights, b.expr_dirs * gate, b.pose_dirs]
+            x_n = net.neutral(x)
+            weights, expr, pose = net.bases(x_n)
+            return [weights, expr * net.expression_gate(x_n)[:, None, None], pose]
 
         w, e, p = self._chunks(points, run)
         return w, e, p
+
+
+class _FoldedNets:
+    """The networks of one avatar frozen for inference (`pipeline.model.inference`): D, G, N, T, C, parts.
+
+    Every method takes and returns 2-D tensors: (n, 3) model-frame points, (n, ...) values; each
+    equals the `GANHead` method it stands for (up to float rounding) with this avatar's codes.
+    """
+
+    def __init__(
+        self,
+        model: GANHead,
+        volume: torch.Tensor,
+        z_detail: torch.Tensor,
+        z_color: torch.Tensor,
+        thetas: torch.Tensor,
+        betas: torch.Tensor,
+    ) -> None:
+        self.model = model
+        self.volume = volume
+        self.z_color = z_color
+        self.deshape = FoldedMLP(model.deshape_net.mlp, [betas])
+        self.occ = FoldedMLP(model.occupancy_net.mlp, [None])
+        self.nrm = FoldedMLP(model.normal_net.mlp, [z_detail, None])
+        self.rgb = FoldedMLP(model.color_net.mlp, [z_color, thetas, None, None])
+        bases = model.bases_net
+        self.bases_mlp = FoldedMLP(bases.mlp)
+        self.bases_head = FoldedLinear(bases.head)
+        self.soft_blend = bases.soft_blend
+        prior = model.template_prior if model.preset.template_prior else None
+        self.prior = None
+        if prior is not None:  # the prior's float16 grid, widened once instead of at every call
+            self.prior = (prior.grid.float()[None, None].contiguous(), prior.lo.float(), prior.hi.float())
+        self.uv_colour = bool(model.preset.uv_components) and model.template_prior is not None
+        self.part_layers = None
+        if model.part_net is not None:
+            first, _, last = model.part_net
+            self.part_layers = (FoldedLinear(first), FoldedLinear(last))
+
+    def neutral(self, x_c: torch.Tensor) -> torch.Tensor:
+        """D: (n, 3) canonical-with-β points → (n, 3) neutral points."""
+        return x_c + self.deshape(x_c).out
+
+    def occupancy(self, x_n: torch.Tensor, feature: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """G: (n,) logits (positive inside) and (n, F_s) feature (None when ``feature`` is False)."""
+        out = self.occ(x_n, [sample_volume(self.volume, x_n[None])[0]])
+        logit = out.out[:, 0]
+        if self.prior is not None:  # `TemplatePrior.logit`
+            grid, lo, hi = self.prior
+            norm = (x_n.reshape(1, -1, 1, 1, 3) - lo) / (hi - lo) * 2.0 - 1.0
+            prior = F.grid_sample(grid, norm, mode="bilinear", padding_mode="border", align_corners=True)
+            logit = logit + prior.reshape(-1)
+        return logit, (out.feature if feature else None)
+
+    def part(self, shape_feature: torch.Tensor) -> torch.Tensor:
+        """(n, F_s) G feature → (n, part_classes) part logits."""
+        assert self.part_layers is not None
+        first, last = self.part_layers
+        return last(first(shape_feature).relu_())
+
+    def surface(self, x_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """T's raw RGB (n, 3) in [−1, 1] and N's unit normals (n, 3) at neutral points."""
+        _, f_s = self.occupancy(x_n)
+        assert f_s is not None
+        nrm = self.nrm(x_n, [f_s])
+        normal = F.normalize(nrm.out, dim=-1)
+        rgb = self.rgb(x_n, [f_s, nrm.feature]).out
+        if self.uv_colour:
+            rgb = self.model._blend_uv_colour(rgb[None], x_n[None], self.z_color, f_s[None])[0]
+        return rgb, normal
+
+    def bases(self, x_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """C: W (n, 5), E (n, 3, 50), P (n, 36, 3) at neutral points."""
+        out = self.bases_mlp(x_n)
+        weights = torch.softmax(self.soft_blend * out.out, dim=-1)
+        head = self.bases_head(out.feature)
+        n_pose = POSE_FEATURE_DIM * 3
+        pose = head[:, :n_pose].reshape(-1, POSE_FEATURE_DIM, 3)
+        expr = head[:, n_pose:].reshape(-1, 3, N_EXPRESSION)
+        return weights, expr, pose
+
+    def expression_gate(self, x_n: torch.Tensor) -> torch.Tensor:
+        """(n,) 1 − p(hair) − p(clothing) (`GANHead.expression_gate`); 1 without a part head."""
+        if self.part_layers is None:
+            return torch.ones(x_n.shape[0], dtype=x_n.dtype)
+        _, f_s = self.occupancy(x_n)
+        assert f_s is not None
+        probs = torch.softmax(self.part(f_s), dim=-1)
+        return (1.0 - probs[:, 3] - probs[:, 4]).clamp(0.0, 1.0)
 
 
 SCLERA = np.array([0.88, 0.86, 0.83])

@@ -1,8 +1,8 @@
 """Texture baking: albedo and tangent-space normal maps of a LOD from the full-resolution surface.
 
 For every texel whose centre a chart covers, the texel's point on the LOD mesh (triangles
-rasterised in UV space) is projected to the full-resolution source surface: the triangle of the
-nearest centroids (scipy cKDTree), refined by a walk to closer edge neighbours (`locate`).
+rasterised in UV space) is projected to the full-resolution source surface: its exact closest
+point, found in libigl's bounding-box tree of the source (`locate`).
 Fields are read there, either from a callable evaluated at the projected points or from
 per-source-vertex values interpolated barycentrically (much cheaper when the field is a network:
 the source has far fewer vertices than the textures have texels).
@@ -15,7 +15,7 @@ dilated by ``padding`` texels so bilinear filtering and mip-maps do not bleed ac
 
 Images are (size, size, C) float32 in [0, 1], row 0 at the top (``v = 1``). Points may be in any
 frame as long as the LOD, the source and the fields agree (the build uses the model frame).
-Pure numpy + scipy; no I/O.
+Pure numpy, scipy and libigl; no I/O.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import igl
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import cKDTree
 
 from pipeline.geometry.tangents import split_seams, vertex_tangents
 
@@ -33,8 +33,6 @@ Field = Callable[[np.ndarray], np.ndarray]
 
 FLAT_NORMAL = (0.5, 0.5, 1.0)
 MAX_LATTICE = 64  # lattice subdivisions per LOD face at most
-_WALK_STEPS = 8  # neighbour-descent steps of `locate`
-_START_CANDIDATES = 3  # nearest centroids `locate` starts from
 
 
 # ----------------------------------------------------------------------------- UV rasterisation
@@ -146,36 +144,26 @@ class SurfaceLocator:
     Attributes:
         points: (V, 3) float64 vertices.
         faces: (F, 3) int64 triangles.
-        tree: cKDTree over the face centroids.
-        corner: (F, 3, 3) float32 the three vertices of every face.
-        edge: (F, 3, 3) float32 edge vectors ``b − a``, ``c − b``, ``a − c``.
-        inv_length2: (F, 3) float32 their inverse squared lengths (0 for degenerate edges).
+        tree: libigl's axis-aligned bounding-box tree over the faces (exact closest points).
         plane: (F, 2, 3) float32 rows mapping ``q − a`` to the barycentric (v, w) of the
             projection of ``q`` into face ``(a, b, c)``'s plane.
-        neighbour: (F, 3) int64 face across the edge opposite each corner, -1 on borders.
-        normal: (F, 3) float32 unit face normals.
     """
 
     points: np.ndarray
     faces: np.ndarray
-    tree: cKDTree
-    corner: np.ndarray
-    edge: np.ndarray
-    inv_length2: np.ndarray
+    tree: igl.AABB
     plane: np.ndarray
-    neighbour: np.ndarray
-    normal: np.ndarray
 
 
 def surface_locator(points: np.ndarray, faces: np.ndarray) -> SurfaceLocator:
-    """Precompute a `SurfaceLocator`.
+    """Precompute a `SurfaceLocator` (one tree, shared by every query on the mesh).
 
     Args:
         points: (V, 3) float vertices, any frame.
         faces: (F, 3) int triangles.
     """
-    p = np.asarray(points, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
     e1 = p[f[:, 1]] - p[f[:, 0]]
     e2 = p[f[:, 2]] - p[f[:, 0]]
     g11 = np.einsum("ij,ij->i", e1, e1)
@@ -187,30 +175,10 @@ def surface_locator(points: np.ndarray, faces: np.ndarray) -> SurfaceLocator:
     row_v = (g22 * inv)[:, None] * e1 - (g12 * inv)[:, None] * e2
     row_w = (g11 * inv)[:, None] * e2 - (g12 * inv)[:, None] * e1
     plane = np.stack([row_v, row_w], axis=1).astype(np.float32)
-    normal = np.cross(e1, e2)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-    corner = p[f].astype(np.float32)
-    edge = (np.roll(p[f], -1, axis=1) - p[f]).astype(np.float32)
-    length2 = np.einsum("fkd,fkd->fk", edge.astype(np.float64), edge.astype(np.float64))
-    inv_length2 = np.where(length2 > 1e-30, 1.0 / np.maximum(length2, 1e-30), 0.0).astype(np.float32)
-    tree = cKDTree(p[f].mean(axis=1))
-    return SurfaceLocator(p, f, tree, corner, edge, inv_length2, plane, _neighbours(f), normal.astype(np.float32))
-
-
-def _neighbours(faces: np.ndarray) -> np.ndarray:
-    """(F, 3) int64 face across the edge opposite each corner (-1 on borders and non-manifold edges)."""
-    n_f = faces.shape[0]
-    a = faces[:, [1, 2, 0]].reshape(-1)  # corner k's opposite edge runs (k+1, k+2)
-    b = faces[:, [2, 0, 1]].reshape(-1)
-    key = np.minimum(a, b) * (int(faces.max()) + 1 if n_f else 1) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    out = np.full(3 * n_f, -1, dtype=np.int64)
-    _, start, count = np.unique(key[order], return_index=True, return_counts=True)
-    two = start[count == 2]  # edges shared by exactly two faces
-    first, second = order[two], order[two + 1]
-    out[first] = second // 3
-    out[second] = first // 3
-    return out.reshape(n_f, 3)
+    tree = igl.AABB()
+    if len(f):
+        tree.init(p, f)
+    return SurfaceLocator(p, f, tree, plane)
 
 
 @dataclass
@@ -229,15 +197,7 @@ class SurfaceHits:
 
 
 def locate(locator: SurfaceLocator, query: np.ndarray, chunk: int = 500_000) -> SurfaceHits:
-    """Project points to the mesh: the triangle of the nearest centroid, then a local search.
-
-    Triangles are scored by their distance to the query (to the plane when the projection lies
-    inside the triangle, else to its nearest edge). The search starts at the closest of the three
-    triangles whose centroids are nearest (scipy cKDTree), moves to an edge neighbour while one
-    is closer (up to 8 steps), and clamps the projection into the final triangle. For points on
-    or near a mesh (a LOD over its source) that is the nearest point, found by a local search
-    instead of a bounding-volume hierarchy (rarely, a local minimum a fraction of a triangle
-    away).
+    """Project points to the mesh: the closest point of every query (libigl's AABB tree, exact).
 
     Args:
         locator: the mesh (`surface_locator`).
@@ -245,69 +205,22 @@ def locate(locator: SurfaceLocator, query: np.ndarray, chunk: int = 500_000) -> 
         chunk: queries per batch (memory).
 
     Returns:
-        `SurfaceHits`.
+        `SurfaceHits`; the barycentrics are those of the closest point in its face.
     """
     q_all = np.asarray(query, dtype=np.float64)
     n = q_all.shape[0]
-    out_f = np.empty(n, dtype=np.int64)
-    for s in range(0, n, chunk):
-        q = q_all[s : s + chunk].astype(np.float32)
-        _, first = locator.tree.query(q, k=min(_START_CANDIDATES, locator.faces.shape[0]), workers=-1)
-        first = np.asarray(first, dtype=np.int64).reshape(q.shape[0], -1)
-        best = np.full(q.shape[0], -np.inf, dtype=np.float32)
-        best_f = np.zeros(q.shape[0], dtype=np.int64)
-        everyone = np.arange(q.shape[0])
-        for k in range(first.shape[1]):
-            _improve(locator, q, everyone, first[:, k], best, best_f)
-        active = everyone
-        for _ in range(_WALK_STEPS):  # descend to edge neighbours while they score better
-            start = best_f[active].copy()
-            for k in range(3):
-                nxt = locator.neighbour[best_f[active], k]
-                ok = nxt >= 0
-                _improve(locator, q, active[ok], nxt[ok], best, best_f)
-            active = active[best_f[active] != start]
-            if active.size == 0:
-                break
-        out_f[s : s + q.shape[0]] = best_f
-    bary = np.clip(_barycentric(locator, q_all, out_f), 0.0, None)
+    out_f = np.zeros(n, dtype=np.int64)
+    close = np.empty((n, 3), dtype=np.float64)
+    if n and len(locator.faces):
+        for s in range(0, n, chunk):
+            q = np.ascontiguousarray(q_all[s : s + chunk])
+            _, face, point = locator.tree.squared_distance(locator.points, locator.faces, q)
+            out_f[s : s + q.shape[0]] = np.asarray(face, dtype=np.int64).reshape(-1)
+            close[s : s + q.shape[0]] = point
+    bary = np.clip(_barycentric(locator, close, out_f), 0.0, None)
     bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-30)
     tri = locator.points[locator.faces[out_f]]
     return SurfaceHits(np.einsum("nk,nkd->nd", bary, tri), out_f, bary)
-
-
-def _improve(
-    locator: SurfaceLocator, q: np.ndarray, sel: np.ndarray, faces: np.ndarray, best: np.ndarray, best_f: np.ndarray
-) -> None:
-    """Score candidate ``faces`` for queries ``q[sel]`` by distance and keep the closer ones (in place).
-
-    The distance is the plane distance when the plane projection lies inside the triangle, else
-    the distance to the nearest of its three edges; ``best`` holds minus the squared distance.
-    """
-    qs = q[sel]
-    a = locator.corner[faces, 0]
-    d = qs - a
-    rows = locator.plane[faces]
-    v = np.einsum("nj,nj->n", rows[:, 0], d)
-    w = np.einsum("nj,nj->n", rows[:, 1], d)
-    inside = np.minimum(np.minimum(v, w), 1.0 - v - w) >= 0.0
-    height = np.einsum("nj,nj->n", locator.normal[faces], d)
-    dist2 = height * height
-    out = np.nonzero(~inside)[0]
-    if out.size:
-        qo, fo = qs[out], faces[out]
-        edge_best = np.full(out.size, np.inf, dtype=np.float32)
-        for k in range(3):
-            start = locator.corner[fo, k]
-            e = locator.edge[fo, k]
-            t = np.clip(np.einsum("nj,nj->n", qo - start, e) * locator.inv_length2[fo, k], 0.0, 1.0)
-            r = qo - start - t[:, None] * e
-            np.minimum(edge_best, np.einsum("nj,nj->n", r, r), out=edge_best)
-        dist2[out] = edge_best
-    score = -dist2
-    better = score > best[sel]
-    best[sel[better]] = score[better]
-    best_f[sel[better]] = faces[better]
 
 
 def _barycentric(locator: SurfaceLocator, q: np.ndarray, face: np.ndarray) -> np.ndarray:
@@ -632,7 +545,8 @@ def bake_maps(
             e.g. the source's grid spacing) projects a lattice on each LOD face instead, about
             ``max(sample_spacing, texel size)`` apart, and interpolates the albedo and the
             encoded tangent-space normals to the texels: the same detail when texels are finer
-            than the source, at a fraction of the cost.
+            than the source, at a fraction of the cost. Where that lattice would have as many
+            points as the LOD has texels (small textures), the texels are projected instead.
 
     Returns:
         `BakedMaps`.
@@ -642,11 +556,15 @@ def bake_maps(
     uv_f = np.asarray(uv_faces, dtype=np.int64)
     samples = texel_samples(uvs, uv_f, size)
     frames = tangent_frames(pts if tangent_points is None else tangent_points, f, normals, uvs, uv_f)
-    if sample_spacing is None:  # every texel projected and encoded
-        at_face, at_bary = samples.face, samples.bary
-    else:  # a lattice on each face, interpolated to the texels afterwards
+    lattice = None
+    if sample_spacing is not None:  # a lattice on each face, interpolated to the texels afterwards
         spacing = np.maximum(float(sample_spacing), _texel_edge(pts, f, uvs, uv_f, size))
         lattice = face_lattice(pts, f, spacing)
+        if lattice.face.shape[0] >= samples.face.shape[0]:  # no cheaper than the texels themselves
+            lattice = None
+    if lattice is None:  # every texel projected and encoded
+        at_face, at_bary = samples.face, samples.bary
+    else:
         at_face, at_bary = lattice.face, lattice.bary
     on_lod = np.einsum("nk,nkd->nd", at_bary, pts[f[at_face]])
     hits = locate(locator, on_lod)
@@ -659,7 +577,7 @@ def bake_maps(
     encoded = encode_tangent_normals(detail, n_interp, t_interp, sign)
     n_samples = int(on_lod.shape[0])
     dist = np.linalg.norm(hits.points - on_lod, axis=1)
-    if sample_spacing is not None:
+    if lattice is not None:
         inside = lattice_interpolate(
             lattice, np.concatenate([albedo_vals, encoded], axis=1), samples.face, samples.bary
         )

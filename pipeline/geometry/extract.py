@@ -247,6 +247,7 @@ def mise_occupancy(
     level: float = 0.0,
     near: float = DEFAULT_NEAR,
     dilation: int = 1,
+    final_dilation: int | None = None,
     chunk: int = DEFAULT_CHUNK,
 ) -> OccupancyGrid:
     """Coarse-to-fine occupancy evaluation on ``grid`` (MISE).
@@ -261,6 +262,9 @@ def mise_occupancy(
             even without a sign change (logit units; 0 refines sign changes only); the margin
             halves with every level, as a Lipschitz bound on the field shrinks with the cell.
         dilation: active cells are grown by this many cells per level before refining.
+        final_dilation: the dilation of the last refinement (to the final lattice); None =
+            ``dilation``. The coarser levels' dilation already brings thin features into the
+            refined band; the last level's only widens it where the surface is known.
         chunk: points per occupancy call.
 
     Returns:
@@ -285,8 +289,9 @@ def mise_occupancy(
     coarsest = step
     while step > 1:
         margin = near * step / coarsest  # a Lipschitz bound on the field shrinks with the cell
-        active = _active_cells(values[::step, ::step, ::step], level, margin, dilation)
         half = step // 2
+        grow = dilation if final_dilation is None or half > 1 else final_dilation
+        active = _active_cells(values[::step, ::step, ::step], level, margin, grow)
         need = _cell_points(active) & ~evaluated[::half, ::half, ::half]
         evaluate(np.argwhere(need), half)
         _fill_from_coarse(values[::half, ::half, ::half], evaluated[::half, ::half, ::half])
@@ -561,6 +566,7 @@ def extract_surface(
     level: float = 0.0,
     near: float = DEFAULT_NEAR,
     dilation: int = 1,
+    final_dilation: int | None = None,
     dense: bool = False,
     centre: np.ndarray | None = None,
     min_part_fraction: float = 0.005,
@@ -577,6 +583,7 @@ def extract_surface(
         level: the iso-level.
         near: MISE refinement margin around the level, logit units.
         dilation: MISE cell dilation per level.
+        final_dilation: MISE dilation of the last level (None = ``dilation``, see `mise_occupancy`).
         dense: evaluate every lattice point instead (the reference MISE is checked against).
         centre: (3,) model-frame point the head component is closest to; None = the origin.
         min_part_fraction: extra components kept when their area ≥ this × the head's.
@@ -590,7 +597,16 @@ def extract_surface(
     if dense:
         occ = dense_occupancy(occupancy, grid, chunk)
     else:
-        occ = mise_occupancy(occupancy, grid, start, level=level, near=near, dilation=dilation, chunk=chunk)
+        occ = mise_occupancy(
+            occupancy,
+            grid,
+            start,
+            level=level,
+            near=near,
+            dilation=dilation,
+            final_dilation=final_dilation,
+            chunk=chunk,
+        )
     return surface_from_grid(
         occ,
         level=level,

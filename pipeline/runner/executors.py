@@ -83,9 +83,33 @@ def _environment(values: dict[str, str]) -> Iterator[None]:
                 os.environ[k] = v
 
 
+def keep_freed_memory() -> None:
+    """Let glibc keep freed memory for reuse instead of handing it back to the kernel at once.
+
+    The stages allocate and free many large arrays (lattices, network blocks, texture maps); with
+    glibc's defaults most become fresh mappings whose pages fault in again, seconds of system time
+    per avatar. Below 32 MiB (glibc's largest mmap threshold) blocks now come from the heap, which
+    keeps up to 512 MiB of free memory; the peak resident size grows by about 0.2 GB.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, 512 << 20)
+    mallopt(m_top_pad, 64 << 20)
+
+
 def _init_worker() -> None:
-    """Pool worker start: die with the parent, and leave Ctrl-C to it."""
+    """Pool worker start: die with the parent, and leave Ctrl-C to it; keep freed memory."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -107,6 +131,7 @@ class LocalExecutor:
 
     def run(self, jobs: Sequence[AvatarJob]) -> Iterator[dict[str, Any]]:
         if self.workers == 1 or len(jobs) <= 1:
+            keep_freed_memory()
             for job in jobs:
                 yield run_avatar(job)
             return
@@ -169,6 +194,7 @@ def require_ray() -> Any:
 
 
 def _ray_task(job: AvatarJob) -> dict[str, Any]:
+    keep_freed_memory()
     return run_avatar(job)
 
 

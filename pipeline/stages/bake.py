@@ -2,7 +2,8 @@
 
 For every LOD and its atlas, texels are projected onto the ``surface`` artifact and T's colour and
 N's detail normals (evaluated there by ``extract``) are interpolated (`pipeline.build.avatar.bake_lod`
-over `pipeline.geometry.bake.bake_maps`, a per-face lattice at the extraction grid's spacing).
+over `pipeline.geometry.bake.bake_maps`, a per-face lattice at the extraction grid's spacing, or
+every texel where that is fewer points; each projected to its exact closest source point).
 The normal map is relative to the asset's own vertex normals, i.e. those of the LOD's *bind
 points* (canonical points minus the pose correctives at the canonical pose), which is what the
 exporters' MikkTSpace tangents are computed from; the bind points need C's pose bases at the LOD
@@ -43,7 +44,7 @@ class BakeStage(Stage):
     """Bake albedo and tangent-space normal maps for every LOD from the full-resolution surface."""
 
     name = "bake"
-    version = 1
+    version = 2
     Settings = BakeSettings
     inputs = ("codes", "surface", "lods", "uvs")
     outputs = ("textures",)

@@ -43,6 +43,9 @@ class ExtractSettings(StageSettings):
         description="MISE refinement margin around the level, logit units.",
     )
     dilation: int = Field(1, ge=0, le=4, description="MISE active-cell dilation per level, cells.")
+    final_dilation: int = Field(
+        0, ge=0, le=4, description="MISE dilation of the last level, cells (the surface is known there)."
+    )
     min_part_fraction: float = Field(
         0.005, ge=0.0, le=1.0, description="Extra components (eyes) are kept when their area ≥ this × the head's."
     )
@@ -52,7 +55,7 @@ class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 2
+    version = 3
     Settings = ExtractSettings
     inputs = ("codes",)
     outputs = ("surface",)
@@ -74,6 +77,7 @@ class ExtractStage(Stage):
             margin=settings.margin,
             near=settings.near,
             dilation=settings.dilation,
+            final_dilation=settings.final_dilation,
             min_part_fraction=settings.min_part_fraction,
             chunk=CHUNK,
         )

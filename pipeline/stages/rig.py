@@ -32,7 +32,7 @@ class RigStage(Stage):
     """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
 
     name = "rig"
-    version = 1
+    version = 2
     Settings = RigSettings
     inputs = ("codes", "surface", "lods", "uvs", "textures")
     outputs = ("asset",)

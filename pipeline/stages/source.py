@@ -60,7 +60,7 @@ class HeadStage(Stage):
     """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
 
     name = "head"
-    version = 1
+    version = 2
     Settings = HeadSettings
     inputs = (AVATAR,)
     outputs = ("asset",)

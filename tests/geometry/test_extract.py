@@ -61,6 +61,22 @@ def test_mise_equals_dense_with_far_fewer_evaluations():
     assert mise.n_evaluations < 0.5 * dense.n_evaluations
 
 
+def test_no_final_dilation_saves_evaluations_and_keeps_the_surface_within_a_fraction_of_a_cell():
+    grid = cube_grid(128)
+    dense = extract_surface(head_and_eyes, grid, dense=True)
+    full = mise_occupancy(head_and_eyes, grid, 16)
+    lean = mise_occupancy(head_and_eyes, grid, 16, final_dilation=0)
+    assert lean.n_evaluations < 0.75 * full.n_evaluations
+    assert lean.level_evaluations[:-1] == full.level_evaluations[:-1]  # only the last level changes
+    surf = extract_surface(head_and_eyes, grid, start=16, final_dilation=0)
+    assert surf.part_names == dense.part_names and surf.watertight
+    from scipy.spatial import cKDTree
+
+    there, _ = cKDTree(dense.points).query(surf.points)
+    back, _ = cKDTree(surf.points).query(dense.points)
+    assert max(there.max(), back.max()) < 0.25 * grid.spacing
+
+
 def test_mise_values_agree_with_dense_near_the_surface():
     grid = cube_grid(32)
     dense = dense_occupancy(sphere, grid)
