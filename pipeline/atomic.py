@@ -7,7 +7,8 @@ What every writer here guarantees:
   the destination in one step.
 - Temporary names are unique per process and call (`tempfile.mkstemp`) and hidden:
   ``.<name>.<random>.tmp<suffix>``. A crash leaves only such dot files behind, never a partial
-  destination (`pipeline.runner.publish.sweep_partials` deletes those under ``OUT``).
+  destination. (``ganhead run`` writes into ``OUT`` through `pipeline.runner.publish.staged_path`
+  instead, whose temporary files live in ``OUT/.cache/tmp``, so none is left among a user's files.)
 - On any exception (``KeyboardInterrupt`` included) the temporary file is removed, the destination
   is left as it was and the exception is re-raised.
 - The new file gets the permissions a plain ``open(path, "w")`` would give (``0o666`` minus the

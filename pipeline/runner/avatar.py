@@ -7,6 +7,7 @@ entry). It never raises for a stage's failure: the error is recorded and the ava
 
 from __future__ import annotations
 
+import errno
 import functools
 import time
 import traceback
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.runner.cache import ArtifactCache, canonical_json, sha256_hex, stage_key
-from pipeline.runner.publish import publish, unpublish
+from pipeline.runner.publish import CorruptCacheFile, PublishRefused, publish, unpublish
 from pipeline.runner.stage import AVATAR, Artifact, AvatarSpec, Stage, StageContext, StageFailed, StageSettings
 
 CACHE_DIR = ".cache"
@@ -122,6 +123,8 @@ class AvatarJob:
         model: the model files.
         force: rerun every stage even when its result is cached.
         probe: only look results up; stop (status ``pending``) at the first missing one.
+        delivered: paths (relative to ``OUT/<id>``) the previous run delivered, per its manifest:
+            the only files in ``OUT/<id>`` this run may remove.
     """
 
     spec: AvatarSpec
@@ -131,6 +134,7 @@ class AvatarJob:
     model: ModelFiles
     force: bool = False
     probe: bool = False
+    delivered: tuple[str, ...] = ()
 
 
 def avatar_artifact(spec: AvatarSpec) -> Artifact:
@@ -139,9 +143,11 @@ def avatar_artifact(spec: AvatarSpec) -> Artifact:
     return Artifact(AVATAR, sha256_hex(canonical_json(facts)), None, facts, {})
 
 
-def _same_size(delivered: Path, cached: Path) -> bool:
+def _same_file(delivered: Path, digest: str) -> bool:
+    from pipeline.runner.cache import file_sha256
+
     try:
-        return delivered.stat().st_size == cached.stat().st_size
+        return delivered.is_file() and not delivered.is_symlink() and file_sha256(delivered) == digest
     except OSError:
         return False
 
@@ -154,18 +160,63 @@ def describe_error(err: BaseException) -> str:
     return f"{type(err).__name__}: {lines[0] if lines else ''}{where}"
 
 
+def is_disk_full(err: BaseException) -> bool:
+    """The error is "no space left on device" (or over quota)."""
+    return isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
 def run_avatar(job: AvatarJob) -> dict[str, Any]:
     """Build one avatar (or, with ``probe``, report how far its cached results reach).
+
+    A cache entry whose files no longer match their recorded sha256 is removed and its stage
+    rerun; such repairs are listed in ``cache_repairs``. A full disk fails the avatar with
+    ``disk_full`` set, so the batch can stop.
 
     Returns:
         ``id``, ``index``, ``seed``, ``source``, ``scan``, ``status`` (``ok``, ``failed`` or
         ``pending``), ``error`` (one line or None), ``issues`` (validation issue ids),
         ``stages`` (name → ``key``, ``cached``, ``seconds``, ``ran``), ``artifacts`` (name →
-        ``hash``, ``path`` relative to OUT, ``meta``) and ``published`` (path relative to
-        ``OUT/<id>`` → sha256) for a complete avatar.
+        ``hash``, ``path`` relative to OUT, ``meta``), ``published`` (path relative to
+        ``OUT/<id>`` → sha256) for a complete avatar, and ``cache_repairs`` (one line each).
     """
-    spec = job.spec
     cache = ArtifactCache(job.out / CACHE_DIR)
+    for _attempt in range(3):
+        try:
+            result = _run_once(job, cache)
+            break
+        except CorruptCacheFile as err:  # changed between the lookup and the copy: drop it, build again
+            cache.reject(err.entry, f"{err.rel}: sha256 differs from the recorded one while publishing")
+        except PublishRefused as err:
+            result = _failed(job, f"publish: {err}")
+            break
+        except OSError as err:
+            if not is_disk_full(err):
+                raise
+            result = _failed(job, f"publish: no space left on device ({err.filename or job.out})")
+            result["disk_full"] = True
+            break
+    else:
+        result = _failed(job, "publish: cached files kept changing on disk while they were copied")
+    result["cache_repairs"] = list(cache.repairs)
+    return result
+
+
+def _failed(job: AvatarJob, error: str) -> dict[str, Any]:
+    if not job.probe:
+        unpublish(job.out / job.spec.id, job.delivered)
+    return {
+        **job.spec.facts(),
+        "status": "failed",
+        "error": error,
+        "issues": [],
+        "stages": {},
+        "artifacts": {},
+        "published": {},
+    }
+
+
+def _run_once(job: AvatarJob, cache: ArtifactCache) -> dict[str, Any]:
+    spec = job.spec
     artifacts: dict[str, Artifact] = {AVATAR: avatar_artifact(spec)}
     result: dict[str, Any] = {
         **spec.facts(),
@@ -200,7 +251,9 @@ def run_avatar(job: AvatarJob) -> dict[str, Any]:
                 info.update(seconds=round(time.perf_counter() - start, 4), ran=True)
                 error = f"stage {stage.name}: {describe_error(err)}"
                 result.update(status="failed", error=error, failed_stage=stage.name)
-                unpublish(job.out / spec.id)
+                if is_disk_full(err):
+                    result.update(error=f"stage {stage.name}: no space left on device", disk_full=True)
+                unpublish(job.out / spec.id, job.delivered)
                 return result
             info["ran"] = True
         info["seconds"] = round(entry.seconds, 4)
@@ -213,7 +266,7 @@ def run_avatar(job: AvatarJob) -> dict[str, Any]:
             )
             result["failed_entry"] = entry.path.relative_to(job.out).as_posix() if entry.path else None
             if not job.probe:
-                unpublish(job.out / spec.id)
+                unpublish(job.out / spec.id, job.delivered)
             return result
         for name, art in entry.outputs.items():
             artifacts[name] = art
@@ -222,10 +275,10 @@ def run_avatar(job: AvatarJob) -> dict[str, Any]:
     published = [artifacts[name] for stage in job.stages for name in stage.publish]
     if job.probe:
         folder = job.out / spec.id
-        if not all(_same_size(folder / rel, art.path / rel) for art in published for rel in art.files):
+        if not all(_same_file(folder / rel, d) for art in published for rel, d in art.files.items()):
             result["status"] = "pending"
             return result
         result["published"] = {rel: d for art in published for rel, d in sorted(art.files.items())}
         return result
-    result["published"] = publish(job.out / spec.id, published)
+    result["published"] = publish(job.out / spec.id, published, job.delivered)
     return result

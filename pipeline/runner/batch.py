@@ -2,9 +2,11 @@
 
 1. Plan: the stage graph for ``source.mode`` and every stage's settings (`pipeline.runner.graph`);
    the model files and their hash. Any problem here is a `UserError` before work starts.
-2. Lock ``OUT/.cache``, delete what a killed run left half-done (workspaces, temporary files).
+2. Lock ``OUT/.cache``, delete what a killed run left half-done (``OUT/.cache/tmp``: workspaces
+   and staged copies; no temporary file is ever written among the user's files).
 3. Build every selected avatar with the executor; avatars outside ``batch.only`` are only looked
-   up in the cache. Each result goes into ``OUT/manifest.json`` as it arrives.
+   up in the cache. Each result goes into ``OUT/manifest.json`` as it arrives. A full disk stops
+   the batch: the manifest keeps what was delivered and the run ends with one line (exit 2).
 4. Draw the contact sheet from the finished avatars' thumbnails.
 
 Per-avatar seeds: ``sha256("ganhead-avatar:<batch seed>:<index>")``, first 4 bytes, 31 bits.
@@ -12,7 +14,10 @@ Per-avatar seeds: ``sha256("ganhead-avatar:<batch seed>:<index>")``, first 4 byt
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
+import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -21,12 +26,12 @@ from typing import Any, Protocol
 
 from pipeline.config import ID_DIGITS, Config
 from pipeline.errors import UserError
-from pipeline.runner.avatar import CACHE_DIR, AvatarJob, ModelFiles, model_hash, run_avatar
+from pipeline.runner.avatar import CACHE_DIR, AvatarJob, ModelFiles, is_disk_full, model_hash, run_avatar
 from pipeline.runner.cache import ArtifactCache, canonical_json, file_sha256, sha256_hex
 from pipeline.runner.executors import Executor, make_executor
 from pipeline.runner.graph import MODE_STAGES, StageGraph, plan
 from pipeline.runner.manifest import build_manifest, manifest_entry, now, read_manifest, write_manifest
-from pipeline.runner.publish import sweep_partials
+from pipeline.runner.publish import staged_path
 from pipeline.runner.registry import StageRegistry
 from pipeline.runner.stage import AvatarSpec
 
@@ -179,7 +184,8 @@ def _contact_sheet(
         with Image.open(out / e["files"]["thumbnail"]) as img:
             images.append(np.asarray(img.convert("RGB")))
     columns = 4 if len(images) <= 16 else int(np.ceil(np.sqrt(len(images))))
-    save_png(path, contact_sheet(images, [e["id"] for e in shown], columns=columns, title=title))
+    with staged_path(out, path) as tmp:
+        save_png(tmp, contact_sheet(images, [e["id"] for e in shown], columns=columns, title=title))
     return {"file": CONTACT_SHEET, "sha256": file_sha256(path), "key": key, "avatars": len(shown)}
 
 
@@ -221,8 +227,17 @@ def run_batch(
     selected = set(config.batch.only) or {s.id for s in specs}
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    cache = ArtifactCache(out / CACHE_DIR)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        cache = ArtifactCache(out / CACHE_DIR)
+        probe = cache.root / f".writable-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise UserError(f"--out {out}: cannot write there ({err.strerror or err})") from err
+    for s in specs:
+        if s.id in selected and (out / s.id).is_symlink():
+            raise UserError(f"--out {out}: {s.id} is a symbolic link; ganhead run writes only into real folders")
     header = {
         "config": {"file": source, "hash": sha256_hex(canonical_json(config.model_dump(mode="json", by_alias=True)))},
         "model_hash": model.hash,
@@ -237,14 +252,56 @@ def run_batch(
         "executor": {"kind": config.executor.kind, "workers": executor.workers},
         "started": now(),
     }
+    try:
+        return _run_locked(config, out, cache, graph, settings, model, executor, specs, selected, header,
+                           force, progress, start)  # fmt: skip
+    except OSError as err:
+        if is_disk_full(err):
+            raise UserError(f"--out {out}: the disk is full ({err.filename or out}); {_DISK_FULL_HINT}") from err
+        if err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            raise UserError(f"--out {out}: cannot write there ({err.strerror}: {err.filename})") from err
+        raise
+
+
+_DISK_FULL_HINT = "the manifest lists what was delivered before; free space and run again to resume"
+
+
+def _delivered(previous: Mapping[str, Any] | None, aid: str) -> tuple[str, ...]:
+    """Paths (relative to ``OUT/<id>``) that the previous manifest says were delivered for ``aid``."""
+    prefix = f"{aid}/"
+    for entry in (previous or {}).get("avatars", []) if isinstance(previous, dict) else []:
+        if isinstance(entry, dict) and entry.get("id") == aid and isinstance(entry.get("hashes"), dict):
+            return tuple(
+                sorted(k[len(prefix) :] for k in entry["hashes"] if isinstance(k, str) and k.startswith(prefix))
+            )
+    return ()
+
+
+def _run_locked(
+    config: Config,
+    out: Path,
+    cache: ArtifactCache,
+    graph: StageGraph,
+    settings: dict[str, Any],
+    model: ModelFiles,
+    executor: Executor,
+    specs: list[AvatarSpec],
+    selected: set[str],
+    header: dict[str, Any],
+    force: bool,
+    progress: Progress | None,
+    start: float,
+) -> BatchResult:
     with cache.lock():
         cache.clean_tmp()
-        sweep_partials(out)
         previous = read_manifest(out)
         jobs = {
-            s.id: AvatarJob(s, graph.stages, settings, out, model, force=force, probe=s.id not in selected)
+            s.id: AvatarJob(
+                s, graph.stages, settings, out, model, force=force, probe=s.id not in selected,
+                delivered=_delivered(previous, s.id),
+            )
             for s in specs
-        }
+        }  # fmt: skip
         entries = {s.id: manifest_entry({**s.facts(), "status": "pending"}) for s in specs}
         if progress is not None:
             progress.start(len(selected), graph.names)
@@ -262,14 +319,24 @@ def run_batch(
             return doc
 
         write()
+        disk_full: str | None = None
         try:
-            for result in executor.run([j for j in jobs.values() if not j.probe]):
+            results = executor.run([j for j in jobs.values() if not j.probe])
+            for result in results:
                 entries[result["id"]] = manifest_entry(result)
                 write()
                 if progress is not None:
                     progress.avatar_done(entries[result["id"]])
+                if result.get("disk_full"):  # every next avatar would fail the same way: stop here
+                    disk_full = f"{result['id']}: {result['error']}"
+                    with contextlib.suppress(Exception):
+                        results.close()  # type: ignore[attr-defined]
+                    break
         finally:
-            write()  # what is done stays recorded, even on Ctrl-C
+            with contextlib.suppress(OSError) if disk_full else contextlib.nullcontext():
+                write()  # what is done stays recorded, even on Ctrl-C
+        if disk_full:
+            raise UserError(f"--out {out}: the disk is full ({disk_full}); {_DISK_FULL_HINT}")
         sheet = None
         if config.preview.enabled:
             title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"

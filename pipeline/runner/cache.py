@@ -16,7 +16,9 @@ Layout::
 
 A finished run appears at once: it is built under ``tmp/`` and renamed into place, so a run
 killed at any moment leaves either a complete entry or none. A lookup checks that every file is
-there with its recorded size; an entry that fails the check is a miss.
+there with its recorded size and sha256; an entry that fails the check (a file changed on disk,
+truncated, replaced by a link) is removed, recorded in `ArtifactCache.repairs` and treated as a
+miss, so the stage runs again and the bad bytes are never delivered.
 """
 
 from __future__ import annotations
@@ -138,6 +140,7 @@ class ArtifactCache:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self.tmp = self.root / "tmp"
+        self.repairs: list[str] = []  # one line per rejected entry, in the order found
 
     def _entry_dir(self, stage: str, key: str) -> Path:
         return self.root / stage / key
@@ -154,17 +157,30 @@ class ArtifactCache:
         if data.get("format") != ENTRY_FORMAT or data.get("key") != key:
             return None
         outputs: dict[str, Artifact] = {}
-        for name, out in data.get("outputs", {}).items():
-            path = folder / name
-            for rel, (_, size) in out["files"].items():
-                try:
-                    if (path / rel).stat().st_size != size:
+        try:
+            for name, out in data.get("outputs", {}).items():
+                path = folder / name
+                for rel, (digest, size) in out["files"].items():
+                    problem = _file_problem(path, rel, digest, size)
+                    if problem is not None:
+                        self.reject(folder, f"{name}/{rel}: {problem}")
                         return None
-                except OSError:
-                    return None
-            files = {rel: digest for rel, (digest, _) in out["files"].items()}
-            outputs[name] = Artifact(name, out["hash"], path, out["meta"], files)
+                files = {rel: digest for rel, (digest, _) in out["files"].items()}
+                outputs[name] = Artifact(name, out["hash"], path, out["meta"], files)
+        except (TypeError, ValueError, KeyError, AttributeError) as err:
+            self.reject(folder, f"{ENTRY_FILE}: not a valid entry ({type(err).__name__})")
+            return None
         return CacheEntry(stage, key, float(data.get("seconds", 0.0)), outputs, data.get("failure"), folder)
+
+    def reject(self, folder: Path, why: str) -> None:
+        """Remove a bad entry (it is recomputed) and record one line about it in `repairs`."""
+        rel = folder.relative_to(self.root).as_posix() if folder.is_relative_to(self.root) else str(folder)
+        self.repairs.append(f"cache entry {rel}: {why}; recomputed")
+        self.tmp.mkdir(parents=True, exist_ok=True)
+        trash = Path(tempfile.mkdtemp(prefix="rejected-", dir=self.tmp))
+        with contextlib.suppress(OSError):
+            os.rename(folder, trash / "entry")
+        shutil.rmtree(trash, ignore_errors=True)
 
     def workspace(self, stage: str, key: str) -> Path:
         """A fresh empty folder for a stage run, inside the cache (renamed into place by `commit`)."""
@@ -243,7 +259,9 @@ class ArtifactCache:
         shutil.rmtree(work_dir, ignore_errors=True)
 
     def clean_tmp(self) -> None:
-        """Delete stage runs left half-done by a killed run (call while holding `lock`)."""
+        """Delete stage runs and staged copies left half-done by a killed run (call while holding `lock`)."""
+        if self.tmp.is_symlink():  # never follow a link out of the cache
+            self.tmp.unlink()
         shutil.rmtree(self.tmp, ignore_errors=True)
 
     @contextlib.contextmanager
@@ -264,6 +282,30 @@ class ArtifactCache:
             yield
         finally:
             os.close(fd)
+
+
+def _file_problem(folder: Path, rel: str, digest: str, size: int) -> str | None:
+    """Why ``folder/rel`` is not the recorded file (None when it is)."""
+    path = folder / rel
+    if Path(rel).is_absolute() or ".." in Path(rel).parts:
+        return "recorded path leaves the entry"
+    try:
+        info = path.lstat()
+    except OSError:
+        return "missing"
+    import stat
+
+    if not stat.S_ISREG(info.st_mode):
+        return "not a regular file"
+    if info.st_size != size:
+        return f"size {info.st_size} bytes, recorded {size}"
+    try:
+        actual = file_sha256(path)
+    except OSError as err:
+        return f"unreadable ({err.strerror})"
+    if actual != digest:
+        return f"sha256 {actual[:12]}… differs from the recorded {str(digest)[:12]}…"
+    return None
 
 
 def _write_json(path: Path, data: Any) -> None:

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from pipeline import __version__
-from pipeline.atomic import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
 FORMAT = 1
@@ -74,6 +73,8 @@ def manifest_entry(result: Mapping[str, Any]) -> dict[str, Any]:
         },
         "failed_stage": result.get("failed_stage"),
         "failed_entry": result.get("failed_entry"),
+        "cache_repairs": list(result.get("cache_repairs", [])),
+        "attempts": list(result.get("attempts", [])),
     }
 
 
@@ -108,10 +109,14 @@ def build_manifest(
 
 
 def write_manifest(out: Path, manifest: Mapping[str, Any]) -> Path:
-    """Write ``OUT/manifest.json`` atomically (temporary file in ``OUT``, fsync, rename)."""
+    """Write ``OUT/manifest.json`` atomically (temporary file in ``OUT/.cache/tmp``, fsync, rename)."""
+    from pipeline.runner.publish import staged_path
+
     path = Path(out) / MANIFEST_NAME
     text = json.dumps(manifest, indent=1, sort_keys=False, allow_nan=False) + "\n"
-    return atomic_write_text(path, text)
+    with staged_path(Path(out), path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
 
 
 def read_manifest(out: Path) -> dict[str, Any] | None:
