@@ -24,9 +24,10 @@ def export(
 ) -> None:
     """Write the posed head model so a person can look at it (metres, Y up, face towards +Z)."""
     from pipeline.model.flame import FlameLayer
-    from pipeline.model.head_mesh import SKIN_TONES, posed_vertices, vertex_colors, write_mesh
+    from pipeline.model.head_mesh import posed_vertices, vertex_colors, write_mesh
     from pipeline.model.head_model import load_head_model
     from pipeline.model.head_params import make_head_params
+    from pipeline.model.skin_tones import SKIN_TONES
 
     if out.suffix.lower() not in (".ply", ".obj", ".usda"):
         raise UserError(f"{out}: --out: expected a .ply, .obj or .usda file name")

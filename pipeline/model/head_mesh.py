@@ -13,12 +13,6 @@ from pipeline.model.flame import FlameLayer
 from pipeline.model.head_model import HeadModel
 from pipeline.model.head_params import HeadParams
 
-SKIN_TONES = np.array(
-    [[0.96, 0.80, 0.69], [0.90, 0.72, 0.60], [0.80, 0.60, 0.47], [0.67, 0.48, 0.36], [0.50, 0.34, 0.24],
-     [0.36, 0.24, 0.17], [0.93, 0.76, 0.66], [0.74, 0.56, 0.42]],
-    dtype=np.float32,
-)  # fmt: skip
-
 
 def posed_vertices(layer: FlameLayer, params: list[HeadParams]) -> np.ndarray:
     """(B, V, 3) float32 posed vertices, metres, head-model frame, for a batch of parameters."""

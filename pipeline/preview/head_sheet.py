@@ -8,9 +8,10 @@ import numpy as np
 from rich.progress import Progress
 
 from pipeline.model.flame import FlameLayer
-from pipeline.model.head_mesh import SKIN_TONES, posed_vertices, vertex_colors
+from pipeline.model.head_mesh import posed_vertices, vertex_colors
 from pipeline.model.head_model import load_head_model
 from pipeline.model.head_params import HeadParams, make_head_params
+from pipeline.model.skin_tones import SKIN_TONES
 from pipeline.render.camera import frame_head
 from pipeline.render.raster import render_mesh
 from pipeline.render.sheet import contact_sheet, save_png

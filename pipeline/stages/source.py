@@ -13,36 +13,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
-import numpy as np
 from pydantic import Field
 
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
     from pipeline.config import Config
-
-# sRGB albedo of skin from very light to deep; an avatar's tone is a random point along this ramp
-SKIN_TONES = np.array(
-    [
-        [0.96, 0.82, 0.72],
-        [0.91, 0.73, 0.61],
-        [0.84, 0.63, 0.49],
-        [0.74, 0.54, 0.40],
-        [0.60, 0.41, 0.29],
-        [0.45, 0.30, 0.21],
-        [0.33, 0.22, 0.16],
-    ]
-)
-
-
-def skin_tone(seed: int) -> tuple[float, float, float]:
-    """The avatar's skin albedo (sRGB in [0, 1]) from its seed: a point on `SKIN_TONES`, slightly varied."""
-    rng = np.random.default_rng([seed, 1])
-    t = rng.uniform(0.0, len(SKIN_TONES) - 1)
-    i = min(int(t), len(SKIN_TONES) - 2)
-    tone = SKIN_TONES[i] * (1 - (t - i)) + SKIN_TONES[i + 1] * (t - i)
-    tone = tone * rng.uniform(0.97, 1.03, 3)
-    return tuple(float(round(c, 4)) for c in np.clip(tone, 0.0, 1.0))
 
 
 class HeadSettings(StageSettings):
@@ -60,7 +36,7 @@ class HeadStage(Stage):
     """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
 
     name = "head"
-    version = 1
+    version = 2
     Settings = HeadSettings
     inputs = (AVATAR,)
     outputs = ("asset",)
@@ -71,6 +47,7 @@ class HeadStage(Stage):
 
     def run(self, inputs: Mapping[str, Artifact], settings: HeadSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.head_asset import head_asset
+        from pipeline.model.skin_tones import skin_tone
         from pipeline.runner.asset_io import save_asset
 
         folder = ctx.output_dir("asset")

@@ -1,4 +1,4 @@
-"""Sampling: the mixture over the trained codes, the per-dimension Gaussian, deterministic per seed, truncation, interpolation, quick mesh."""
+"""Sampling: the mixture over the trained codes, the Gaussian, determinism per seed, truncation, interpolation."""
 
 from __future__ import annotations
 

@@ -10,13 +10,14 @@ import pytest
 from PIL import Image
 
 from pipeline.config import Config
+from pipeline.model.skin_tones import SKIN_TONES, skin_tone
 from pipeline.runner.avatar import ModelFiles, avatar_artifact
 from pipeline.runner.batch import avatar_specs, model_files
 from pipeline.runner.cache import hash_folder
 from pipeline.runner.stage import Artifact, AvatarSpec, StageContext, StageFailed
 from pipeline.stages.export import ExportSettings, ExportStage
 from pipeline.stages.preview import read_lod0
-from pipeline.stages.source import SKIN_TONES, HeadStage, skin_tone
+from pipeline.stages.source import HeadStage
 from pipeline.stages.validate import ValidateSettings, ValidateStage
 
 

@@ -19,17 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.model.head_model import HeadModel
+from pipeline.model.skin_tones import SKIN_TONES
 
 N_SHAPE, N_EXPRESSION, POSE_DIM = 100, 50, 15
 FAMILY_KEY = 0x4A1F  # salt of the hair-family permutation stream
 HAIR_FAMILIES = ("buzz", "short", "side_part", "bob", "long", "bun", "ponytail", "curly", "bald")
 
-# sRGB skin tones, light to dark (roughly the Fitzpatrick / Monk range of a studio scan).
-SKIN_TONES = np.array(
-    [[0.97, 0.84, 0.75], [0.94, 0.78, 0.67], [0.90, 0.72, 0.60], [0.85, 0.66, 0.53], [0.78, 0.58, 0.45],
-     [0.70, 0.50, 0.37], [0.60, 0.42, 0.30], [0.50, 0.34, 0.24], [0.40, 0.27, 0.19], [0.31, 0.21, 0.15]],
-    dtype=np.float32,
-)  # fmt: skip
 # sRGB hair colours: black, dark brown, brown, chestnut, auburn, copper red, dark blond, blond, platinum, grey.
 HAIR_COLOURS = np.array(
     [[0.05, 0.04, 0.04], [0.14, 0.09, 0.06], [0.27, 0.17, 0.10], [0.36, 0.20, 0.10], [0.45, 0.18, 0.09],
