@@ -107,7 +107,8 @@ def fit(
 ) -> None:
     from rich.table import Table
 
-    from pipeline.eval.fit_eval import METHODS, FitEvalSettings, evaluate_fits, load_trained
+    from pipeline.eval.fit_eval import METHODS, FitEvalSettings, evaluate_fits
+    from pipeline.model.checkpoint import load_trained
     from pipeline.model.fitting import FitConfig
     from pipeline.model.head_model import load_head_model
 
@@ -199,8 +200,8 @@ def generate(
         help="The training dataset (synth.json): hair families and skin tones by nearest training scan.",
     ),
 ) -> None:
-    from pipeline.eval.fit_eval import load_trained
     from pipeline.eval.generate_eval import GenerateSettings, evaluate_generation
+    from pipeline.model.checkpoint import load_trained
     from pipeline.model.head_model import load_head_model
 
     _threads(threads)

@@ -76,8 +76,7 @@ from pipeline.model.head_model import HeadModel
 
 if TYPE_CHECKING:
     from pipeline.data.fit_flame import FitResult as FlameFit
-    from pipeline.model.ganhead import GANHead
-    from pipeline.model.sampling import CodeStatistics
+    from pipeline.model.checkpoint import TrainedModel
     from pipeline.render.camera import Camera
 
 REPORT_NAME = "report.json"
@@ -124,40 +123,6 @@ class FitEvalSettings:
         out = dataclasses.asdict(self)
         out["fit"] = dataclasses.asdict(self.fit)
         return out
-
-
-@dataclass
-class TrainedModel:
-    """A loaded GANHead checkpoint.
-
-    Attributes:
-        model: the network (eval mode).
-        code_stats: the per-dimension statistics of its trained codes (fits start at their mean).
-        path: the checkpoint file.
-        step: training steps recorded in it.
-        stage: training stage recorded in it.
-        scan_ids: the training scan of each code row.
-    """
-
-    model: GANHead
-    code_stats: CodeStatistics
-    path: Path
-    step: int = 0
-    stage: int = 0
-    scan_ids: tuple[str, ...] = ()
-
-
-def load_trained(path: str | Path, head: HeadModel) -> TrainedModel:
-    """Read a checkpoint and build its model for ``head``.
-
-    Raises:
-        UserError: unreadable checkpoint, or a head model other than the one it was trained with.
-    """
-    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
-
-    ckpt = load_checkpoint(path)
-    model = model_from_checkpoint(ckpt, head)
-    return TrainedModel(model, ckpt.code_stats, Path(path), ckpt.step, ckpt.stage, tuple(ckpt.scan_ids))
 
 
 # ------------------------------------------------------------------------------------------ pieces

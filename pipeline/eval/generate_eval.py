@@ -42,15 +42,18 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pipeline.atomic import atomic_write_text
 from pipeline.config import DEFAULT_SAMPLER, DEFAULT_TRUNCATION
-from pipeline.eval.fit_eval import TrainedModel, error_colors, machine_facts
+from pipeline.eval.fit_eval import error_colors, machine_facts
 from pipeline.geometry.metrics import ColoredMesh, compare_meshes
 from pipeline.model.head_model import HeadModel
+
+if TYPE_CHECKING:
+    from pipeline.model.checkpoint import TrainedModel
 
 REPORT_NAME = "generate.json"
 TABLE_NAME = "generate.md"

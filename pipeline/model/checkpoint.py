@@ -272,6 +272,40 @@ def model_from_checkpoint(ckpt: Checkpoint, head_model: HeadModel | None = None)
     return net.eval()
 
 
+@dataclass(frozen=True)
+class TrainedModel:
+    """A loaded GANHead checkpoint: its model and the facts sampling, fitting and reports need.
+
+    Attributes:
+        model: the `GANHead` (CPU, eval mode).
+        code_stats: statistics and rows of its trained codes (`pipeline.model.sampling`).
+        path: the checkpoint file.
+        sha256: its sha256 when the caller hashed it (the runner does), else "".
+        step: training steps recorded in it.
+        stage: training stage recorded in it.
+        scan_ids: the training scan of each code row.
+    """
+
+    model: GANHead
+    code_stats: CodeStatistics
+    path: Path
+    sha256: str = ""
+    step: int = 0
+    stage: int = 0
+    scan_ids: tuple[str, ...] = ()
+
+
+def load_trained(path: str | Path, head_model: HeadModel | None = None, sha256: str = "") -> TrainedModel:
+    """Read a checkpoint and build its model for ``head_model`` (`load_checkpoint`, `model_from_checkpoint`).
+
+    Raises:
+        UserError: unreadable checkpoint, or a head model other than the one it was trained with.
+    """
+    ckpt = load_checkpoint(path)
+    model = model_from_checkpoint(ckpt, head_model)
+    return TrainedModel(model, ckpt.code_stats, Path(path), sha256, ckpt.step, ckpt.stage, tuple(ckpt.scan_ids))
+
+
 def resolve_checkpoint(path: str | Path | None) -> Path:
     """The checkpoint to use: ``path``, else the embedded one.
 

@@ -40,7 +40,8 @@ class ModelFiles:
     def resources(self) -> dict[str, Any]:
         """Loaders of the shared objects stages may ask for (`StageContext.resource`).
 
-        ``head_model`` always; ``ganhead`` (a `TrainedModel`) when the graph uses a checkpoint.
+        ``head_model`` always; ``ganhead`` (a `pipeline.model.checkpoint.TrainedModel`) when the graph uses a
+        checkpoint.
         """
         out: dict[str, Any] = {
             "head_model": functools.partial(_head_model, self.head_model, self.hash, self.checkpoint_sha256)
@@ -75,39 +76,20 @@ def _head_model(path: Path | None, expected: str, checkpoint_sha256: str | None 
     return model
 
 
-@dataclass(frozen=True)
-class TrainedModel:
-    """The ``ganhead`` resource: a checkpoint's model and the facts sampling and fitting need.
-
-    Attributes:
-        model: the `pipeline.model.ganhead.GANHead` (CPU, eval mode).
-        code_stats: per-dimension statistics of its trained codes (`pipeline.model.sampling`).
-        path: the checkpoint file.
-        sha256: its sha256.
-    """
-
-    model: Any
-    code_stats: Any
-    path: Path
-    sha256: str
-
-
 @functools.lru_cache(maxsize=1)
-def _ganhead(path: Path, sha256: str, head_model: Path | None, expected: str) -> TrainedModel:
+def _ganhead(path: Path, sha256: str, head_model: Path | None, expected: str) -> Any:
     """The checkpoint's model, loaded once per process; it must be the file the run hashed.
 
     Raises:
         RuntimeError: the checkpoint file changed since the run started.
         UserError: it cannot be read or does not fit the head model.
     """
-    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
+    from pipeline.model.checkpoint import load_trained
     from pipeline.runner.cache import file_sha256
 
     if file_sha256(path) != sha256:
         raise RuntimeError(f"checkpoint {path}: differs from the file this run started with")
-    ckpt = load_checkpoint(path)
-    model = model_from_checkpoint(ckpt, _head_model(head_model, expected, sha256))
-    return TrainedModel(model, ckpt.code_stats, path, sha256)
+    return load_trained(path, _head_model(head_model, expected, sha256), sha256)
 
 
 @dataclass(frozen=True)
