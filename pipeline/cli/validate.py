@@ -13,6 +13,7 @@ import typer
 
 from pipeline.cli._common import console
 from pipeline.errors import UserError, WorkFailed
+from pipeline.validation.isolation import DEFAULT_MEMORY_MB, DEFAULT_SECONDS
 
 if TYPE_CHECKING:
     from pipeline.validation.runner import Report
@@ -22,7 +23,9 @@ app = typer.Typer(add_completion=False)
 _HELP = """Check exported assets (.usd/.usda/.usdc/.usdz and .glb; a directory is searched) with
 ganhead's rules (skeleton, skin weights, blendshapes, NaN/Inf, textures, UVs, triangle budgets,
 probe-pose skinning, split-mode weights, Tf diagnostics) plus OpenUSD's own validators, the
-usdchecker equivalent (with the usdz set for .usdz). Every LOD variant is checked. Exit 0 when
+usdchecker equivalent (with the usdz set for .usdz). Every LOD variant is checked. Each asset is
+checked in its own process under --timeout and --memory-limit: a file that hangs, crashes or
+exhausts the validator fails as ganhead:Validator and the others are still reported. Exit 0 when
 all pass, 1 when any error is found, 2 on bad usage. A summary table goes to stderr."""
 
 
@@ -95,7 +98,14 @@ def validate(
         "--budget",
         help="Triangle budgets per LOD, e.g. lod0=30000,lod1=10000; override the assets' ganhead:lodFaceBudgets.",
     ),
+    timeout: float = typer.Option(
+        DEFAULT_SECONDS, "--timeout", help="Seconds one asset may take (it is checked in its own process).", min=0.1
+    ),
+    memory_limit: int = typer.Option(
+        DEFAULT_MEMORY_MB, "--memory-limit", help="MiB of memory one asset's check may use.", min=64
+    ),
 ) -> None:
+    from pipeline.validation.isolation import ValidationLimits
     from pipeline.validation.report import write_json, write_junit
     from pipeline.validation.runner import validate_paths
 
@@ -103,7 +113,8 @@ def validate(
     for out, flag in ((junit, "--junit"), (json_out, "--json")):
         if out is not None and not out.parent.is_dir():
             raise UserError(f"{flag} {out}: folder {out.parent} does not exist")
-    report = validate_paths(paths, suite=suite, budgets=budgets)
+    limits = ValidationLimits(seconds=timeout, memory_mb=memory_limit)
+    report = validate_paths(paths, suite=suite, budgets=budgets, limits=limits)
     if junit is not None:
         write_junit(report, junit)
     if json_out is not None:

@@ -32,7 +32,7 @@ class ValidateStage(Stage):
     """Validate the exported USD and glTF files; any error stops this avatar."""
 
     name = "validate"
-    version = 2
+    version = 3
     Settings = ValidateSettings
     inputs = ("files",)
     outputs = ("report",)
@@ -47,7 +47,8 @@ class ValidateStage(Stage):
         files = inputs["files"]
         folder = files.path
         paths = [folder / files.meta[role] for role in ("usd", "glb") if files.meta.get(role)]
-        report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks)
+        # the files were written by this run's exporters: checked in this process, no child needed
+        report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks, limits=None)
         prefix = str(folder) + "/"
         issues = [
             {**issue.to_dict(), "file": issue.site[0].replace(prefix, ""), "message": issue.message.replace(prefix, "")}

@@ -6,7 +6,7 @@ Imported only when a `RuleRegistry` with built-ins is made (the rule modules loa
 
 from __future__ import annotations
 
-from pipeline.validation import rules_files, rules_gltf, rules_parts, rules_skel, rules_usd
+from pipeline.validation import rules_files, rules_gltf, rules_parts, rules_safety, rules_skel, rules_usd
 from pipeline.validation.rule_spec import Rule
 
 
@@ -14,6 +14,7 @@ def builtin_rules() -> tuple[Rule, ...]:
     """The built-in rules, in report order (one literal list, so it is easy to grep)."""
     return (
         rules_usd.check_stage_opens,
+        rules_safety.check_referenced_files,
         rules_usd.check_no_tf_diagnostics,
         rules_usd.check_stage_metadata,
         rules_usd.check_skel_root_present,
@@ -35,10 +36,13 @@ def builtin_rules() -> tuple[Rule, ...]:
         rules_skel.check_split_weights_in_range,
         rules_skel.check_probe_poses,
         rules_parts.check_avatar_parts,
+        rules_safety.check_avatar_complete,
+        rules_safety.check_finite_in_all_variants,
         rules_files.check_textures_resolve,
         rules_gltf.check_glb_structure,
         rules_gltf.check_glb_accessors,
         rules_gltf.check_glb_skin,
+        rules_safety.check_glb_skinned_mesh,
         rules_gltf.check_glb_morph_targets,
         rules_gltf.check_glb_split_weights,
     )

@@ -61,9 +61,15 @@ class ValidationOptions:
     Attributes:
         budgets: LOD name → maximum triangle count, from ``--budget``; overrides the asset's own
             ``ganhead:lodFaceBudgets`` for the LODs it names.
+        search_paths: folders besides the asset's own that its references may point into.
+        max_texture_side: the largest width or height a texture may declare, pixels.
+        max_texture_pixels: the most pixels (width × height) a texture may declare.
     """
 
     budgets: dict[str, int] = field(default_factory=dict)
+    search_paths: tuple[Path, ...] = ()
+    max_texture_side: int = 16384
+    max_texture_pixels: int = 8192 * 8192
 
 
 def _site_path(prim: Usd.Prim, variant: str | None) -> str:
@@ -88,6 +94,8 @@ class UsdAsset:
         diagnostics: Tf diagnostics raised while opening the stage and selecting this variant.
         variant: the ``LOD`` variant selected now, or None when the asset has no such set.
         options: run-wide settings.
+        references: refused references found before the stage was opened
+            (`pipeline.validation.references.RefProblem`).
     """
 
     path: Path
@@ -97,6 +105,7 @@ class UsdAsset:
     diagnostics: list[Diagnostic] = field(default_factory=list)
     variant: str | None = None
     options: ValidationOptions = field(default_factory=ValidationOptions)
+    references: list = field(default_factory=list)
 
     def root(self) -> Usd.Prim | None:
         """The default prim, or None when it is missing or invalid."""

@@ -26,6 +26,25 @@ COMPONENT_DTYPES: dict[int, np.dtype] = {
     5126: np.dtype("<f4"),
 }
 TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+# top-level glTF arrays whose items must be JSON objects
+OBJECT_ARRAYS = (
+    "accessors", "animations", "buffers", "bufferViews", "cameras", "images", "materials", "meshes",
+    "nodes", "samplers", "scenes", "skins", "textures",
+)  # fmt: skip
+MAX_JSON_DEPTH = 64
+# an accessor without a bufferView is zeros (plus sparse values): it may claim no more bytes than this
+MIN_IMPLICIT_BYTES = 1 << 20
+
+
+def as_int(value: object, what: str, minimum: int = 0) -> int:
+    """A JSON integer field (not a bool, a float or a string) no smaller than ``minimum``.
+
+    Raises:
+        GlbError: ``BadJson`` naming ``what``.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise GlbError("BadJson", f"{what} is {str(value)[:40]!r}, expected an integer >= {minimum}")
+    return value
 
 
 class GlbError(Exception):
@@ -73,10 +92,17 @@ class Glb:
                 "is not a glTF 2.0 accessor format",
             )
         count = acc.get("count")
-        if not isinstance(count, int) or count < 0:
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
             raise GlbError("BadReference", f"accessor {index}: count must be a non-negative integer")
         element = dtype.itemsize * ncomp
         if "bufferView" not in acc:
+            allowed = max(len(self.bin), MIN_IMPLICIT_BYTES)
+            if count * element > allowed:
+                raise GlbError(
+                    "OutOfBounds",
+                    f"accessor {index}: claims {count} x {element} bytes without a bufferView, more than the "
+                    f"{allowed} bytes the file's data could justify",
+                )
             return (-1, element, element)
         views = self.list("bufferViews")
         vi = acc["bufferView"]
@@ -89,16 +115,16 @@ class Glb:
             raise GlbError("BadReference", f"bufferView {vi}: buffer {bi} does not exist")
         if bi != 0 or "uri" in buffers[bi]:
             raise GlbError("ExternalBuffer", f"bufferView {vi}: only the GLB's own BIN buffer can be checked")
-        view_off = int(view.get("byteOffset", 0))
-        view_len = int(view.get("byteLength", 0))
+        view_off = as_int(view.get("byteOffset", 0), f"bufferViews[{vi}].byteOffset")
+        view_len = as_int(view.get("byteLength", 0), f"bufferViews[{vi}].byteLength")
         if view_off < 0 or view_len < 0 or view_off + view_len > len(self.bin):
             raise GlbError(
                 "OutOfBounds",
                 f"bufferView {vi}: bytes {view_off}..{view_off + view_len} exceed the BIN chunk "
                 f"({len(self.bin)} bytes)",
             )
-        stride = int(view.get("byteStride", element))
-        acc_off = int(acc.get("byteOffset", 0))
+        stride = as_int(view.get("byteStride", element), f"bufferViews[{vi}].byteStride", 1)
+        acc_off = as_int(acc.get("byteOffset", 0), f"accessors[{index}].byteOffset")
         needed = 0 if count == 0 else acc_off + stride * (count - 1) + element
         if acc_off < 0 or stride < element or needed > view_len:
             raise GlbError(
@@ -131,7 +157,9 @@ class Glb:
         if "sparse" in acc:
             data = data.copy()
             sparse = acc["sparse"]
-            n = int(sparse.get("count", 0))
+            if not isinstance(sparse, dict):
+                raise GlbError("BadJson", f"accessor {index}: sparse is not an object")
+            n = as_int(sparse.get("count", 0), f"accessors[{index}].sparse.count")
             idx = self._read_sparse(sparse.get("indices", {}), n, 1, index).ravel().astype(np.int64)
             vals = self._read_sparse(sparse.get("values", {}), n, ncomp, index, dtype)
             if idx.size and (idx.min() < 0 or idx.max() >= count):
@@ -142,19 +170,19 @@ class Glb:
     def _read_sparse(
         self, part: dict[str, Any], n: int, ncomp: int, index: int, dtype: np.dtype | None = None
     ) -> np.ndarray:
+        if not isinstance(part, dict):
+            raise GlbError("BadReference", f"accessor {index}: malformed sparse block")
         dtype = dtype if dtype is not None else COMPONENT_DTYPES.get(part.get("componentType"))
         views = self.list("bufferViews")
         vi = part.get("bufferView")
         if dtype is None or not isinstance(vi, int) or not 0 <= vi < len(views):
             raise GlbError("BadReference", f"accessor {index}: malformed sparse block")
         view = views[vi]
-        off = int(view.get("byteOffset", 0)) + int(part.get("byteOffset", 0))
+        view_off = as_int(view.get("byteOffset", 0), f"bufferViews[{vi}].byteOffset")
+        view_len = as_int(view.get("byteLength", 0), f"bufferViews[{vi}].byteLength")
+        off = view_off + as_int(part.get("byteOffset", 0), f"accessors[{index}].sparse byteOffset")
         size = n * ncomp * dtype.itemsize
-        if (
-            off < 0
-            or off + size > len(self.bin)
-            or off + size > int(view.get("byteOffset", 0)) + int(view.get("byteLength", 0))
-        ):
+        if off + size > len(self.bin) or off + size > view_off + view_len:
             raise GlbError("OutOfBounds", f"accessor {index}: sparse block exceeds its bufferView")
         return np.frombuffer(self.bin, dtype, count=n * ncomp, offset=off).reshape(n, ncomp)
 
@@ -194,25 +222,80 @@ def parse_glb(data: bytes) -> Glb:
         offset += 8 + clen
     if not chunks or chunks[0][0] != CHUNK_JSON:
         raise GlbError("BadChunk", "the first chunk must be the JSON chunk")
+    text = chunks[0][1].decode("utf-8", errors="replace").rstrip(" \x00")
+    if _bracket_depth(text) > MAX_JSON_DEPTH:
+        raise GlbError("BadJson", f"JSON chunk is nested deeper than {MAX_JSON_DEPTH} levels")
     try:
-        doc = json.loads(chunks[0][1].decode("utf-8").rstrip(" \x00"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        doc = json.loads(chunks[0][1].decode("utf-8").rstrip(" \x00"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
         raise GlbError("BadJson", f"JSON chunk does not parse: {err}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("asset"), dict) or "version" not in doc["asset"]:
         raise GlbError("BadJson", "JSON chunk lacks the required asset.version")
     if not str(doc["asset"]["version"]).startswith("2."):
         raise GlbError("BadJson", f"asset.version is {doc['asset']['version']!r}, expected 2.x")
+    for key in OBJECT_ARRAYS:
+        items = doc.get(key, [])
+        if not isinstance(items, list):
+            raise GlbError("BadJson", f"{key} is {type(items).__name__}, expected an array")
+        for i, item in enumerate(items):
+            if not isinstance(item, dict):
+                raise GlbError("BadJson", f"{key}[{i}] is {type(item).__name__}, expected an object")
+    _check_numbers(doc)
     binary = b""
     if len(chunks) > 1:
         if chunks[1][0] != CHUNK_BIN:
             raise GlbError("BadChunk", "the second chunk must be the BIN chunk")
         binary = chunks[1][1]
     buffers = doc.get("buffers", [])
-    if buffers and isinstance(buffers, list) and "uri" not in buffers[0]:
-        declared = int(buffers[0].get("byteLength", 0))
+    if buffers and "uri" not in buffers[0]:
+        declared = as_int(buffers[0].get("byteLength", 0), "buffers[0].byteLength")
         if declared > len(binary):
             raise GlbError("BadChunk", f"buffer 0 declares {declared} bytes, the BIN chunk has {len(binary)}")
     return Glb(doc, binary)
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _bracket_depth(text: str) -> int:
+    """The deepest nesting of [ and { outside strings (cheap, before the parser recurses)."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > MAX_JSON_DEPTH:
+                    return deepest
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def _check_numbers(doc: object) -> None:
+    """Refuse non-finite numbers (``1e400`` parses as inf) anywhere in the document."""
+    import math
+
+    stack = [doc]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, dict):
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+        elif isinstance(item, float) and not math.isfinite(item):
+            raise GlbError("BadJson", "the JSON holds a number too large for a double (such as 1e400)")
 
 
 def read_glb(path: Path) -> Glb:

@@ -1,4 +1,5 @@
-"""File rules: every texture a shader names resolves and opens as an image."""
+"""File rules: every texture a shader names resolves, stays inside the asset, is no larger than the
+limits (read from the header, before any pixel is decoded) and opens as an image."""
 
 from __future__ import annotations
 
@@ -15,8 +16,12 @@ from pipeline.validation.rule_spec import AppliesTo, rule
 TEXTURES_RESOLVE = "ganhead:TexturesResolve"
 
 
-def _open_image(path: str) -> str | None:
-    """None when OpenImageIO reads the whole image at ``path``, else why it could not."""
+def _open_image(path: str, max_side: int = 16384, max_pixels: int = 8192 * 8192) -> str | None:
+    """None when OpenImageIO reads the whole image at ``path``, else why it could not.
+
+    The size is read from the header first: an image wider or taller than ``max_side`` or with more
+    than ``max_pixels`` pixels is refused without decoding it.
+    """
     try:
         import OpenImageIO as oiio
     except ImportError:  # pragma: no cover - a core dependency; say what to install
@@ -28,6 +33,11 @@ def _open_image(path: str) -> str | None:
         spec = image.spec()
         if spec.width <= 0 or spec.height <= 0:
             return f"image is {spec.width}x{spec.height}"
+        if max(spec.width, spec.height) > max_side or spec.width * spec.height * max(spec.depth, 1) > max_pixels:
+            return (
+                f"TextureTooLarge: the header declares {spec.width}x{spec.height}, over the limit of "
+                f"{max_side} per side and {max_pixels} pixels; not decoded"
+            )
         pixels = image.read_image(oiio.UINT8)
         if pixels is None:
             return image.geterror() or "pixels do not decode"
@@ -36,7 +46,7 @@ def _open_image(path: str) -> str | None:
     return None
 
 
-def _open_packaged(resolved: str) -> str | None:
+def _open_packaged(resolved: str, max_side: int, max_pixels: int) -> str | None:
     """Like `_open_image` for a path inside a package (``file.usdz[textures/a.png]``)."""
     asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
     if asset is None:
@@ -47,9 +57,22 @@ def _open_packaged(resolved: str) -> str | None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-        return _open_image(tmp)
+        return _open_image(tmp, max_side, max_pixels)
     finally:
         os.unlink(tmp)
+
+
+def _refused(asset: UsdAsset, attr: Usd.Attribute, authored: str) -> str | None:
+    """Why the texture may not be opened (outside the asset's folder, not a regular file), else None."""
+    from pipeline.validation.references import check_target
+
+    stack = attr.GetPropertyStack(Usd.TimeCode.Default())
+    layer = stack[0].layer if stack else None
+    if layer is None or layer.anonymous or not layer.realPath or "[" in layer.identifier:
+        return None  # an in-memory stage, or a package member: nothing on disk to leave
+    roots = [os.path.realpath(asset.path.parent)] + [os.path.realpath(p) for p in asset.options.search_paths]
+    bad = check_target(authored, os.path.dirname(layer.realPath), roots)
+    return None if bad is None else bad[1]
 
 
 @rule(
@@ -69,12 +92,21 @@ def check_textures_resolve(asset: UsdAsset, prim: Usd.Prim) -> list[Issue]:
     value = file_input.Get()
     if not isinstance(value, Sdf.AssetPath) or not value.path:
         return [asset.issue(TEXTURES_RESOLVE, "MissingTexture", prim, "inputs:file is empty")]
+    refused = _refused(asset, file_input.GetAttr(), value.path)
+    if refused is not None:
+        return [asset.issue(TEXTURES_RESOLVE, "RefusedTexture", prim, f"texture {value.path!r} not opened: {refused}")]
     resolved = value.resolvedPath
     if not resolved:
         return [
             asset.issue(TEXTURES_RESOLVE, "MissingTexture", prim, f"texture {value.path!r} does not resolve to a file")
         ]
-    why = _open_packaged(resolved) if resolved.endswith("]") and "[" in resolved else _open_image(resolved)
+    limits = (asset.options.max_texture_side, asset.options.max_texture_pixels)
+    if resolved.endswith("]") and "[" in resolved:
+        why = _open_packaged(resolved, *limits)
+    else:
+        why = _open_image(resolved, *limits)
     if why is None:
         return []
+    if why.startswith("TextureTooLarge: "):
+        return [asset.issue(TEXTURES_RESOLVE, "TextureTooLarge", prim, f"texture {value.path!r}: {why[17:]}")]
     return [asset.issue(TEXTURES_RESOLVE, "UnreadableTexture", prim, f"texture {value.path!r} does not open: {why}")]

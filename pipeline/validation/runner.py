@@ -5,6 +5,10 @@ For a USD file: open it (collecting Tf diagnostics), run the file rules once, th
 on every matching prim and OpenUSD's own validators. Issues found in several variants are
 reported once. For a ``.glb``: parse it and run the GLB rules. A rule that raises, or returns
 something other than a list of issues, yields an error-severity ``<rule>.RuleCrashed`` issue.
+
+Each asset is validated in a child process with a time and memory limit
+(`pipeline.validation.isolation`), so a hostile file that hangs or crashes a library yields one
+failed ``ganhead:Validator`` result and the other assets are still reported.
 """
 
 from __future__ import annotations
@@ -23,6 +27,13 @@ from pipeline.validation.context import (
     UsdAsset,
     ValidationOptions,
     capture_diagnostics,
+)
+from pipeline.validation.isolation import (
+    VALIDATOR_DOC,
+    VALIDATOR_RULE,
+    ValidationLimits,
+    limit_issue,
+    run_isolated,
 )
 from pipeline.validation.issue import Issue, Severity
 from pipeline.validation.registry import AppliesTo, Rule, RuleRegistry
@@ -213,6 +224,8 @@ class _Runner:
                         f"rule returned {type(out).__name__}, expected list[Issue]",
                     )
                 ]
+        except MemoryError:
+            raise  # the whole asset is over its memory limit: ganhead:Validator.ResourceLimit
         except Exception as err:  # noqa: BLE001 - any crash must read as a failure, not a pass
             out = [_crash_issue(rule.name, site, err)]
         result.seconds += time.perf_counter() - start
@@ -287,8 +300,14 @@ def _validate_usd(
     runner = _Runner(display, [r for r in rules if r.applies_to is not AppliesTo.GLB_FILE])
     pxr_results = {v.name: RuleResult(v.name, v.doc) for v in validators}
 
+    from pipeline.validation.references import scan_references
+
     asset = UsdAsset(path=path, display=display, options=options)
-    _open_stage(asset)
+    asset.references = scan_references(path, options.search_paths)
+    if any(p.kind == "composition" for p in asset.references):
+        asset.open_error = "not opened: it references files outside the asset's folder (see ganhead:ReferencedFiles)"
+    else:
+        _open_stage(asset)
     for r in file_rules:
         runner.call(r, (display, ""), lambda r=r: r(asset))
     if asset.stage is None:
@@ -360,6 +379,8 @@ def _validate_glb(display: str, path: Path, rules: list[Rule]) -> AssetReport:
         asset.glb = read_glb(path)
     except GlbError as err:
         asset.parse_error = (err.error, err.message)
+    except RecursionError:
+        asset.parse_error = ("BadJson", "the JSON chunk is nested too deeply")
     runner = _Runner(display, glb_rules)
     for r in glb_rules:
         runner.call(r, (display, ""), lambda r=r: r(asset))
@@ -375,6 +396,8 @@ def validate_paths(
     budgets: Mapping[str, int] | None = None,
     registry: RuleRegistry | None = None,
     pxr_checks: bool = True,
+    limits: ValidationLimits | None = ValidationLimits(),
+    search_paths: Sequence[str | Path] = (),
 ) -> Report:
     """Validate every asset under ``paths``.
 
@@ -385,6 +408,9 @@ def validate_paths(
         budgets: LOD name → triangle budget, overriding the assets' ``ganhead:lodFaceBudgets``.
         registry: the rules to use (default: built-ins plus ``ganhead.rules`` entry points).
         pxr_checks: also run OpenUSD's validators (the usdchecker equivalent).
+        limits: time and memory for each asset, validated in its own child process; None
+            validates in this process (for files this process wrote itself).
+        search_paths: folders besides each asset's own that its references may point into.
 
     Returns:
         The `Report`; ``report.passed`` is False when any rule found an error.
@@ -396,14 +422,32 @@ def validate_paths(
     chosen_suite = parse_suite(suite, registry)
     assets = find_assets(paths)
     rules = registry.rules(chosen_suite)
-    options = ValidationOptions(budgets=dict(budgets or {}))
+    options = ValidationOptions(budgets=dict(budgets or {}), search_paths=tuple(Path(p) for p in search_paths))
     report = Report(suite=chosen_suite)
     for display, path in assets:
         start = time.perf_counter()
-        if path.suffix.lower() in GLB_SUFFIXES:
-            asset_report = _validate_glb(display, path, rules)
+        fmt = "glb" if path.suffix.lower() in GLB_SUFFIXES else "usd"
+
+        def work(display: str = display, path: Path = path, fmt: str = fmt) -> AssetReport:
+            if fmt == "glb":
+                return _validate_glb(display, path, rules)
+            return _validate_usd(display, path, rules, options, chosen_suite, pxr_checks)
+
+        if limits is None:
+            try:
+                outcome: tuple[str, object] = ("ok", work())
+            except MemoryError:
+                outcome = ("ResourceLimit", "ran out of memory")
+            except RecursionError:
+                outcome = ("ValidatorCrashed", "the validator failed: recursion too deep")
         else:
-            asset_report = _validate_usd(display, path, rules, options, chosen_suite, pxr_checks)
+            outcome = run_isolated(work, limits)
+        if outcome[0] == "ok":
+            asset_report = outcome[1]
+            assert isinstance(asset_report, AssetReport)
+        else:
+            issue = limit_issue(outcome[0], display, str(outcome[1]))
+            asset_report = AssetReport(display, fmt, [RuleResult(VALIDATOR_RULE, VALIDATOR_DOC, [issue])])
         asset_report.seconds = time.perf_counter() - start
         report.assets.append(asset_report)
     return report

@@ -36,7 +36,7 @@ def _translate(t: np.ndarray) -> Gf.Matrix4d:
 
 
 def avatar_stage(animated: bool = True, lod_variants: bool = True) -> Usd.Stage:
-    """A minimal in-memory avatar that passes every rule (no material: see `textured_stage`).
+    """A minimal in-memory avatar that passes every rule (an untextured material: see `textured_stage`).
 
     Its ``LOD`` variant set has one empty variant ``lod0``; the geometry is authored outside it so
     tests can edit it directly.
@@ -101,6 +101,11 @@ def avatar_stage(animated: bool = True, lod_variants: bool = True) -> Usd.Stage:
     binding.CreateBlendShapesAttr(SHAPES)
     binding.CreateBlendShapeTargetsRel().SetTargets(targets)
     mesh.GetPrim().CreateAttribute("ganhead:blendshapeScales", Sdf.ValueTypeNames.FloatArray).Set(Vt.FloatArray(SCALES))
+    plain = UsdShade.Material.Define(stage, "/toy/Looks/Plain")
+    surface = UsdShade.Shader.Define(stage, "/toy/Looks/Plain/surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    plain.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(plain)
 
     if animated:
         anim = UsdSkel.Animation.Define(stage, ANIM)

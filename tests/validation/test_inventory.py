@@ -9,6 +9,7 @@ from pipeline.validation import AppliesTo, RuleRegistry
 
 BUILTIN_RULES = [
     "ganhead:StageOpens",
+    "ganhead:ReferencedFiles",
     "ganhead:NoTfDiagnostics",
     "ganhead:StageMetadata",
     "ganhead:SkelRootPresent",
@@ -30,10 +31,13 @@ BUILTIN_RULES = [
     "ganhead:SplitWeightsInRange",
     "ganhead:ProbePoses",
     "ganhead:AvatarParts",
+    "ganhead:AvatarComplete",
+    "ganhead:FiniteInAllVariants",
     "ganhead:TexturesResolve",
     "ganhead:GlbStructure",
     "ganhead:GlbAccessors",
     "ganhead:GlbSkin",
+    "ganhead:GlbSkinnedMesh",
     "ganhead:GlbMorphTargets",
     "ganhead:GlbSplitWeightsInRange",
 ]

@@ -144,7 +144,7 @@ def test_a_rule_sees_every_lod_variant(clean_exports: dict[str, Path]) -> None:
         return []
 
     registry = RuleRegistry(builtins=False, entry_points=False, rules=[_stage_rule("test:Record", record)])
-    validate_paths([clean_exports["usdc"]], registry=registry, pxr_checks=False)
+    validate_paths([clean_exports["usdc"]], registry=registry, pxr_checks=False, limits=None)  # seen: this process
     assert seen == ["lod0", "lod1"]
 
 
