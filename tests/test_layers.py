@@ -46,6 +46,7 @@ LAYERS: list[tuple[str, int, tuple[str, ...]]] = [
     ("stage-api", 55, ("pipeline.runner.stage", "pipeline.runner.cache", "pipeline.runner.asset_io")),
     ("build", 50, ("pipeline.build",)),
     ("preview", 50, ("pipeline.preview",)),
+    ("delivery", 50, ("pipeline.delivery",)),  # crowd scene, manifest CSV, review page (after the avatars)
     ("head_asset", 45, ("pipeline.head_asset",)),
     ("data", 40, ("pipeline.data",)),  # needs the head model
     ("model", 35, ("pipeline.model",)),

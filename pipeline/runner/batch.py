@@ -5,7 +5,9 @@
 2. Lock ``OUT/.cache``, delete what a killed run left half-done (workspaces, temporary files).
 3. Build every selected avatar with the executor; avatars outside ``batch.only`` are only looked
    up in the cache. Each result goes into ``OUT/manifest.json`` as it arrives.
-4. Draw the contact sheet from the finished avatars' thumbnails.
+4. Draw the contact sheet from the finished avatars' thumbnails; read each delivered avatar's
+   parameters back into the manifest; write ``OUT/crowd.usda``, ``OUT/manifest.csv`` and the
+   review page ``OUT/index.html`` (`pipeline.delivery`).
 
 Per-avatar seeds: ``sha256("ganhead-avatar:<batch seed>:<index>")``, first 4 bytes, 31 bits.
 """
@@ -183,6 +185,22 @@ def _contact_sheet(
     return {"file": CONTACT_SHEET, "sha256": file_sha256(path), "key": key, "avatars": len(shown)}
 
 
+def _delivery(
+    out: Path,
+    entries: dict[str, dict[str, Any]],
+    header: Mapping[str, Any],
+    sheet: Mapping[str, Any] | None,
+    previous: Mapping[str, Any] | None,
+    title: str,
+) -> dict[str, Any]:
+    """Per-avatar ``params`` into ``entries``, then the crowd scene, the CSV and the review page."""
+    from pipeline.delivery import add_params, write_delivery
+
+    problems = add_params(out, entries.values(), previous)
+    draft = build_manifest({**header, "finished": None}, entries.values(), sheet)
+    return {**write_delivery(out, draft, title), "problems": problems}
+
+
 def run_batch(
     config: Config,
     out: str | Path,
@@ -271,9 +289,10 @@ def run_batch(
         finally:
             write()  # what is done stays recorded, even on Ctrl-C
         sheet = None
+        title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"
         if config.preview.enabled:
-            title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"
             prev_sheet = (previous or {}).get("contact_sheet")
             sheet = _contact_sheet(out, sorted(entries.values(), key=lambda e: e["index"]), title, prev_sheet)
+        header["delivery"] = _delivery(out, entries, header, sheet, previous, title)
         manifest = write(final=True, sheet=sheet)
     return BatchResult(out, manifest, graph, time.perf_counter() - start)
