@@ -172,6 +172,12 @@ def _summary(result: BatchResult) -> None:
         markup=False,
         highlight=False,
     )
+    delivery = result.manifest.get("delivery") or {}
+    shown = [delivery.get(k) for k in ("csv", "crowd", "review") if delivery.get(k)]
+    if shown:
+        console.print(f"crowd files: {', '.join(str(result.out / f) for f in shown)}", markup=False, highlight=False)
+    for line in delivery.get("problems", []):
+        console.print(f"warning: {line}", markup=False, highlight=False, soft_wrap=True)
 
 
 @app.command("run", help=_HELP, short_help="Run the batch job of a config: a crowd of validated avatar assets.")

@@ -26,6 +26,7 @@ import numpy as np
 PARAMS_VERSION = 1  # bump when what `avatar_params` returns changes (the manifest reuses older ones otherwise)
 BETA_HEAD = 4
 PART_ATTR = "ganhead:part"
+PART_ORDER = ("skin", "left_eye", "right_eye", "hair", "clothing")  # parts listed in this order, others after
 LOD_VARIANT_SET = "LOD"
 
 
@@ -74,7 +75,7 @@ def avatar_params(usd_path: str | Path) -> dict[str, Any]:
         "version": PARAMS_VERSION,
         "betas": betas,
         "skin_tone": skin_tone,
-        "parts": sorted(set(parts), key=parts.index),
+        "parts": sorted(set(parts), key=lambda n: (PART_ORDER.index(n) if n in PART_ORDER else len(PART_ORDER), n)),
         "hair": "hair" in parts,
         "extent": {"min": _rounded(box.GetMin()), "max": _rounded(box.GetMax())},
         "up_axis": str(UsdGeom.GetStageUpAxis(stage)),

@@ -38,7 +38,8 @@ def page_data(manifest: Mapping[str, Any]) -> dict[str, Any]:
     return {
         "batch": manifest.get("batch"),
         "model_hash": manifest.get("model_hash"),
-        "config": manifest.get("config"),
+        # the config's hash, not its file name: the same job run from another folder gives the same page
+        "config_hash": (manifest.get("config") or {}).get("hash"),
         "stages": manifest.get("stages"),
         "summary": {k: summary.get(k) for k in ("ok", "failed", "pending")},
         "avatars": [{k: a.get(k) for k in _AVATAR_FIELDS} for a in manifest.get("avatars", [])],

@@ -2,7 +2,9 @@
 
 For a USD file: open it (collecting Tf diagnostics), run the file rules once, then, for every
 ``LOD`` variant (selected in the session layer, in memory), run the stage rules, the prim rules
-on every matching prim and OpenUSD's own validators. Issues found in several variants are
+on every matching prim and OpenUSD's own validators. A scene of avatars (its defaultPrim of kind
+``assembly``: a run's ``crowd.usda``) gets the file rules, `SCENE_RULES` and OpenUSD's
+validators over the composed scene, with every payload loaded. Issues found in several variants are
 reported once. For a ``.glb``: parse it and run the GLB rules. A rule that raises, or returns
 something other than a list of issues, yields an error-severity ``<rule>.RuleCrashed`` issue.
 """
@@ -31,6 +33,8 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 GLB_SUFFIXES = (".glb",)
 ASSET_SUFFIXES = USD_SUFFIXES + GLB_SUFFIXES
 TF_RULE = "ganhead:NoTfDiagnostics"
+# The rules that also apply to a scene of avatars (a defaultPrim of kind assembly, OUT/crowd.usda).
+SCENE_RULES = frozenset({"ganhead:StageOpens", "ganhead:NoTfDiagnostics", "ganhead:StageMetadata"})
 # Rules that capture (and either report or deliberately drop) their own Tf diagnostics.
 _SELF_CAPTURING = frozenset({"ganhead:NoTfDiagnostics", "ganhead:ProbePoses"})
 
@@ -289,6 +293,14 @@ def _validate_usd(
 
     asset = UsdAsset(path=path, display=display, options=options)
     _open_stage(asset)
+    root = asset.root()
+    scene = root is not None and Usd.ModelAPI(root).GetKind() == "assembly"
+    if scene:
+        # A scene of avatars (``OUT/crowd.usda``): the avatar rules ran on each avatar's own file;
+        # the scene must compose cleanly and pass OpenUSD's validators as composed.
+        avatar_rules = [r for r in file_rules + stage_rules + prim_rules if r.name not in SCENE_RULES]
+        runner.skip(avatar_rules, "an assembly: avatar rules check avatar files")
+        file_rules = [r for r in file_rules if r.name in SCENE_RULES]
     for r in file_rules:
         runner.call(r, (display, ""), lambda r=r: r(asset))
     if asset.stage is None:
@@ -298,7 +310,13 @@ def _validate_usd(
         return AssetReport(display, "usd", runner.finish() + list(pxr_results.values()))
 
     open_diags = list(asset.diagnostics)
-    root = asset.root()
+    if scene:
+        for r in stage_rules:
+            if r.name in SCENE_RULES:
+                runner.call(r, asset.site(root), lambda r=r: r(asset))
+        if validators:
+            _run_pxr(asset, package, pxr_results)
+        return AssetReport(display, "usd", runner.finish() + list(pxr_results.values()))
     vset = None
     variants: list[str | None] = [None]
     if root is not None and root.GetVariantSets().HasVariantSet(LOD_VARIANT_SET):

@@ -50,7 +50,7 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
     assert m["avatars"][0]["seed"] != m["avatars"][1]["seed"]
     assert m["avatars"][0]["content_hash"] != m["avatars"][1]["content_hash"]
     report = validate_paths([finished_run])  # the delivered files pass `ganhead validate`
-    assert report.passed and len(report.assets) == 4
+    assert report.passed and len(report.assets) == 5  # two .usdc, two .glb and OUT/crowd.usda
 
 
 def test_thumbnails_and_contact_sheet_show_different_heads(finished_run: Path):
