@@ -2,12 +2,12 @@
 
 - `add_params`: per-avatar parameters (β summary, skin tone, parts, extent, file sizes) read
   back from each delivered USD into the manifest entry's ``params`` (`pipeline.delivery.facts`);
-- `write_delivery`: ``OUT/crowd.usda`` (`pipeline.delivery.crowd`), ``OUT/manifest.csv``
-  (`pipeline.delivery.table`) and ``OUT/index.html`` with ``OUT/review/``
+- `delivery_files`: the bytes of ``OUT/crowd.usda`` (`pipeline.delivery.crowd`),
+  ``OUT/manifest.csv`` (`pipeline.delivery.table`) and ``OUT/index.html`` with ``OUT/review/``
   (`pipeline.delivery.review`).
 
-Every file is written atomically and only when its bytes change, so a rerun that changes nothing
-rewrites nothing; a crowd file with no avatar to show is removed rather than left stale.
+The runner writes the files (atomically, through its staging folder, never through a link, and
+only when their bytes change, so a rerun that changes nothing rewrites nothing).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from collections.abc import Iterable, Mapping, MutableMapping
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import atomic_write_bytes
 from pipeline.delivery.crowd import CROWD_FILE, crowd_usda
 from pipeline.delivery.facts import PARAMS_VERSION, avatar_params, file_sizes
 from pipeline.delivery.review import REVIEW_FILE, review_files
@@ -59,40 +58,32 @@ def add_params(
     return problems
 
 
-def _write_if_changed(path: Path, data: bytes) -> None:
-    if path.is_file() and not path.is_symlink() and path.stat().st_size == len(data) and path.read_bytes() == data:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, data)
-
-
-def write_delivery(out: Path, manifest: Mapping[str, Any], title: str) -> dict[str, str | None]:
-    """Write the crowd scene, the CSV and the review page for ``manifest``'s avatars.
+def delivery_files(manifest: Mapping[str, Any], title: str) -> dict[str, bytes | None]:
+    """The crowd scene, the CSV and the review page for ``manifest``'s avatars, as bytes to write.
 
     Args:
-        out: the run's folder.
         manifest: the manifest document as it will be written (entries with ``params``).
         title: the crowd layer's documentation line.
 
     Returns:
-        ``crowd`` / ``csv`` / ``review``: each file's path relative to ``out``, ``crowd`` None
-        when no avatar was delivered.
+        path relative to ``OUT`` → the file's bytes, or None for ``crowd.usda`` when no avatar
+        was delivered (a crowd file of an earlier run must then go). The runner writes them
+        (`pipeline.runner.batch`), unchanged files left alone.
     """
-    out = Path(out)
     avatars = list(manifest.get("avatars", []))
     crowd = crowd_usda(avatars, title)
-    crowd_path = out / CROWD_FILE
-    if crowd is None:
-        crowd_path.unlink(missing_ok=True)
-    else:
-        _write_if_changed(crowd_path, crowd.encode("utf-8"))
-    _write_if_changed(out / CSV_FILE, manifest_csv(avatars).encode("utf-8"))
+    files: dict[str, bytes | None] = {CROWD_FILE: None if crowd is None else crowd.encode("utf-8")}
+    files[CSV_FILE] = manifest_csv(avatars).encode("utf-8")
     links = {"manifest.json": "manifest.json", CSV_FILE: CSV_FILE}
     if crowd is not None:
         links[CROWD_FILE] = CROWD_FILE
     sheet = manifest.get("contact_sheet")
     if sheet and sheet.get("file"):
         links["contact sheet"] = sheet["file"]
-    for rel, data in review_files(manifest, links).items():
-        _write_if_changed(out / rel, data)
-    return {"crowd": None if crowd is None else CROWD_FILE, "csv": CSV_FILE, "review": REVIEW_FILE}
+    files.update(review_files(manifest, links))
+    return files
+
+
+def delivery_record(files: Mapping[str, bytes | None]) -> dict[str, str | None]:
+    """The manifest's ``delivery`` paths for `delivery_files`' result."""
+    return {"crowd": CROWD_FILE if files.get(CROWD_FILE) is not None else None, "csv": CSV_FILE, "review": REVIEW_FILE}

@@ -200,11 +200,32 @@ def _delivery(
     title: str,
 ) -> dict[str, Any]:
     """Per-avatar ``params`` into ``entries``, then the crowd scene, the CSV and the review page."""
-    from pipeline.delivery import add_params, write_delivery
+    from pipeline.delivery import add_params, delivery_files, delivery_record
+    from pipeline.runner.publish import PublishRefused, check_real_folder, staged_path
 
     problems = add_params(out, entries.values(), previous)
     draft = build_manifest({**header, "finished": None}, entries.values(), sheet)
-    return {**write_delivery(out, draft, title), "problems": problems}
+    files = delivery_files(draft, title)
+    before = (previous or {}).get("delivery") or {}
+    for rel, data in files.items():
+        dest = out / rel
+        try:
+            check_real_folder(out, dest.parent)
+            if dest.is_symlink() or (dest.exists() and not dest.is_file()):
+                raise PublishRefused(f"{dest}: is a symbolic link or not a file; left alone")
+        except PublishRefused as err:
+            problems.append(str(err))
+            continue
+        if data is None:
+            if rel in before.values():  # ours from an earlier run: it must not stand for this one
+                dest.unlink(missing_ok=True)
+            continue
+        if dest.is_file() and dest.stat().st_size == len(data) and dest.read_bytes() == data:
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        with staged_path(out, dest) as tmp:
+            tmp.write_bytes(data)
+    return {**delivery_record(files), "problems": problems}
 
 
 def run_batch(
