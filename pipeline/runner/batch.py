@@ -7,7 +7,9 @@
 3. Build every selected avatar with the executor; avatars outside ``batch.only`` are only looked
    up in the cache. Each result goes into ``OUT/manifest.json`` as it arrives. A full disk stops
    the batch: the manifest keeps what was delivered and the run ends with one line (exit 2).
-4. Draw the contact sheet from the finished avatars' thumbnails.
+4. Draw the contact sheet from the finished avatars' thumbnails; read each delivered avatar's
+   parameters back into the manifest; write ``OUT/crowd.usda``, ``OUT/manifest.csv`` and the
+   review page ``OUT/index.html`` (`pipeline.delivery`).
 
 Per-avatar seeds: ``sha256("ganhead-avatar:<batch seed>:<index>")``, first 4 bytes, 31 bits.
 """
@@ -189,6 +191,43 @@ def _contact_sheet(
     return {"file": CONTACT_SHEET, "sha256": file_sha256(path), "key": key, "avatars": len(shown)}
 
 
+def _delivery(
+    out: Path,
+    entries: dict[str, dict[str, Any]],
+    header: Mapping[str, Any],
+    sheet: Mapping[str, Any] | None,
+    previous: Mapping[str, Any] | None,
+    title: str,
+) -> dict[str, Any]:
+    """Per-avatar ``params`` into ``entries``, then the crowd scene, the CSV and the review page."""
+    from pipeline.delivery import add_params, delivery_files, delivery_record
+    from pipeline.runner.publish import PublishRefused, check_real_folder, staged_path
+
+    problems = add_params(out, entries.values(), previous)
+    draft = build_manifest({**header, "finished": None}, entries.values(), sheet)
+    files = delivery_files(draft, title)
+    before = (previous or {}).get("delivery") or {}
+    for rel, data in files.items():
+        dest = out / rel
+        try:
+            check_real_folder(out, dest.parent)
+            if dest.is_symlink() or (dest.exists() and not dest.is_file()):
+                raise PublishRefused(f"{dest}: is a symbolic link or not a file; left alone")
+        except PublishRefused as err:
+            problems.append(str(err))
+            continue
+        if data is None:
+            if rel in before.values():  # ours from an earlier run: it must not stand for this one
+                dest.unlink(missing_ok=True)
+            continue
+        if dest.is_file() and dest.stat().st_size == len(data) and dest.read_bytes() == data:
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        with staged_path(out, dest) as tmp:
+            tmp.write_bytes(data)
+    return {**delivery_record(files), "problems": problems}
+
+
 def run_batch(
     config: Config,
     out: str | Path,
@@ -338,9 +377,10 @@ def _run_locked(
         if disk_full:
             raise UserError(f"--out {out}: the disk is full ({disk_full}); {_DISK_FULL_HINT}")
         sheet = None
+        title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"
         if config.preview.enabled:
-            title = f"ganhead run: {len(specs)} avatars, seed {config.batch.seed}, source {config.source.mode}"
             prev_sheet = (previous or {}).get("contact_sheet")
             sheet = _contact_sheet(out, sorted(entries.values(), key=lambda e: e["index"]), title, prev_sheet)
+        header["delivery"] = _delivery(out, entries, header, sheet, previous, title)
         manifest = write(final=True, sheet=sheet)
     return BatchResult(out, manifest, graph, time.perf_counter() - start)
