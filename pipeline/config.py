@@ -352,6 +352,53 @@ def config_from_dict(data: Any, source: str = "config") -> Config:
         raise UserError(format_validation_error(source, err)) from err
 
 
+MAX_YAML_BYTES = 1 << 20
+MAX_YAML_DEPTH = 32
+MAX_YAML_NODES = 100_000  # nodes after expanding every alias
+
+
+def _check_yaml_shape(path: Path, text: str) -> None:
+    """Refuse a config that is huge, nested deeper than `MAX_YAML_DEPTH`, or that expands to more
+    than `MAX_YAML_NODES` nodes through aliases (an alias bomb), from the parser's events, before
+    anything is built.
+
+    Raises:
+        UserError: one line naming the file, the line and the limit.
+    """
+    if len(text) > MAX_YAML_BYTES:
+        raise UserError(f"{path}: {len(text)} bytes; a config may have at most {MAX_YAML_BYTES}")
+    sizes: dict[str, int] = {}  # anchor → expanded node count
+    stack: list[list] = [[None, 0]]  # [anchor, expanded nodes so far] per open collection
+    total = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        line = event.start_mark.line + 1
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            stack.append([event.anchor, 1])
+            if len(stack) - 1 > MAX_YAML_DEPTH:
+                raise UserError(f"{path}: line {line}: nested deeper than {MAX_YAML_DEPTH} levels")
+            continue
+        if isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            anchor, size = stack.pop()
+            if anchor:
+                sizes[anchor] = size
+            stack[-1][1] += size
+            continue
+        if isinstance(event, yaml.ScalarEvent):
+            size = 1
+            if event.anchor:
+                sizes[event.anchor] = 1
+        elif isinstance(event, yaml.AliasEvent):
+            size = sizes.get(event.anchor, 1)
+        else:
+            continue
+        stack[-1][1] += size
+        total = sum(n for _, n in stack)
+        if total > MAX_YAML_NODES:
+            raise UserError(
+                f"{path}: line {line}: expands to more than {MAX_YAML_NODES} values through aliases (*name)"
+            )
+
+
 def load_config(path: str | Path | None) -> Config:
     """Read and validate a config file; ``None`` gives the defaults.
 
@@ -364,7 +411,11 @@ def load_config(path: str | Path | None) -> Config:
     if not path.is_file():
         raise UserError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        _check_yaml_shape(path, text)
+        data = yaml.safe_load(text)
+    except RecursionError as err:
+        raise UserError(f"{path}: not valid YAML (nested too deeply)") from err
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""

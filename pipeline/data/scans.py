@@ -438,16 +438,26 @@ def read_texture(path: str | Path) -> np.ndarray:
 
     path = Path(path)
     try:
-        with Image.open(path) as img:
+        with Image.open(path) as img:  # reads the header only; pixels are decoded by load()
+            _check_texture_size(path, img.size[0], img.size[1])
             img.load()
             arr = _pil_to_rgb(img)
-    except (UnidentifiedImageError, Image.DecompressionBombError) as err:
+    except Image.DecompressionBombError as err:
+        why = f"the header declares more than {MAX_TEXTURE_PIXELS} pixels; not decoded"
+        raise ScanError(path, "texture", why) from err
+    except UnidentifiedImageError as err:
         arr = _read_texture_oiio(path, err)
     except (OSError, ValueError, SyntaxError) as err:
         raise ScanError(path, "texture", f"not a readable image ({type(err).__name__}: {err})") from err
     if arr.shape[0] * arr.shape[1] > MAX_TEXTURE_PIXELS:
         raise ScanError(path, "texture", f"{arr.shape[1]}x{arr.shape[0]} pixels is more than {MAX_TEXTURE_PIXELS}")
     return arr
+
+
+def _check_texture_size(path: Path, width: int, height: int) -> None:
+    """Refuse an image whose header declares more than `MAX_TEXTURE_PIXELS`, before decoding it."""
+    if width * height > MAX_TEXTURE_PIXELS:
+        raise ScanError(path, "texture", f"{width}x{height} pixels is more than {MAX_TEXTURE_PIXELS}; not decoded")
 
 
 def _pil_to_rgb(img: Any) -> np.ndarray:
@@ -468,6 +478,14 @@ def _read_texture_oiio(path: Path, first_err: Exception) -> np.ndarray:
         import OpenImageIO as oiio
     except ImportError as err:
         raise ScanError(path, "texture", f"not an image pillow can read ({first_err})") from err
+    header = oiio.ImageInput.open(str(path))
+    if header is None:
+        raise ScanError(path, "texture", f"not a readable image ({oiio.geterror() or first_err})")
+    try:
+        spec = header.spec()
+        _check_texture_size(path, spec.width, spec.height * max(spec.depth, 1))
+    finally:
+        header.close()
     buf = oiio.ImageBuf(str(path))
     if buf.has_error:
         raise ScanError(path, "texture", f"not a readable image ({buf.geterror()})")

@@ -10,8 +10,10 @@ file is read only with ``torch.load(weights_only=True)`` and must hold
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -243,6 +245,39 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     return ckpt
 
 
+BUILD_SLACK_BYTES = 2 << 30  # what building a model may allocate beyond 4x the weights it will load
+
+
+@contextlib.contextmanager
+def _address_space_limit(extra: int) -> Iterator[None]:
+    """Cap this process's address space at its current size plus ``extra`` bytes while the block runs.
+
+    The model a checkpoint's metadata describes is built before its weights are loaded; the cap
+    turns metadata that asks for huge tensors into a MemoryError instead of swapping or the OOM
+    killer. Only the soft limit changes, and it is restored afterwards. No-op where /proc or
+    ``resource`` is missing.
+    """
+    try:
+        import resource
+
+        with open("/proc/self/status", encoding="ascii") as fh:
+            size = next(int(line.split()[1]) * 1024 for line in fh if line.startswith("VmSize:"))
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, StopIteration, ValueError):
+        yield
+        return
+    limit = size + extra
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    if soft != resource.RLIM_INFINITY:
+        limit = min(limit, soft)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
 def model_from_checkpoint(ckpt: Checkpoint, head_model: HeadModel | None = None) -> GANHead:
     """Build the `GANHead` of a checkpoint (CPU, eval mode, weights loaded strictly).
 
@@ -263,7 +298,18 @@ def model_from_checkpoint(ckpt: Checkpoint, head_model: HeadModel | None = None)
             f"({model.source or 'in memory'}) is {digest[:12]}…; pass the same head model (--flame-model or "
             "$FLAME_MODEL_PATH)"
         )
-    net = GANHead(ckpt.preset, ckpt.n_codes, model, ckpt.frame)
+    stored = sum(t.numel() * t.element_size() for t in ckpt.model_state.values())
+    budget = 4 * stored + BUILD_SLACK_BYTES
+    try:
+        with _address_space_limit(budget):
+            net = GANHead(ckpt.preset, ckpt.n_codes, model, ckpt.frame)
+    except (MemoryError, RuntimeError) as err:
+        if not isinstance(err, MemoryError) and "alloc" not in str(err).lower():
+            raise
+        raise UserError(
+            f"{where}: its metadata (preset, n_codes) asks for far larger tensors than the {stored / 2**20:.0f} MiB "
+            "of weights the file holds; not built"
+        ) from err
     try:
         net.load_state_dict(ckpt.model_state, strict=True)
     except RuntimeError as err:

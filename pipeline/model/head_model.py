@@ -145,6 +145,27 @@ def _as_dense(value: Any) -> np.ndarray:
     return np.asarray(value)
 
 
+MAX_DENSE_VALUES = 1 << 28  # a sparse matrix that densifies to more than this is refused
+
+
+def _numeric(path: Path, key: str, value: Any, dtype: Any) -> np.ndarray:
+    """``value`` as a dense array of ``dtype``; one line naming the key when it does not hold numbers.
+
+    Raises:
+        UserError: the values are not numbers (strings, objects), or a sparse matrix is too large to densify.
+    """
+    shape = getattr(value, "shape", None)
+    if hasattr(value, "toarray") and shape is not None and int(np.prod(shape, dtype=np.float64)) > MAX_DENSE_VALUES:
+        raise UserError(f"{path}: {key}: sparse matrix of shape {tuple(shape)} is too large")
+    try:
+        arr = _as_dense(value)
+    except (TypeError, ValueError) as err:
+        raise UserError(f"{path}: {key}: expected an array of numbers ({err})") from err
+    if arr.dtype.kind not in "biuf":
+        raise UserError(f"{path}: {key}: expected an array of numbers, got values of type {arr.dtype}")
+    return arr.astype(dtype)
+
+
 def _read_raw(path: Path) -> dict[str, Any]:
     suffix = path.suffix.lower()
     if suffix == ".npz":
@@ -189,34 +210,40 @@ def head_model_from_arrays(raw: dict[str, Any], path: Path, sha256: str = "", so
     missing = [k for k in REQUIRED_KEYS if k not in raw]
     if missing:
         raise UserError(f"{path}: missing FLAME key(s) {', '.join(missing)}")
-    v_template = _as_dense(raw["v_template"]).astype(np.float32)
+    v_template = _numeric(path, "v_template", raw["v_template"], np.float32)
     _check_shape(path, "v_template", v_template, (None, 3))
     n_v = v_template.shape[0]
-    faces = _as_dense(raw["f"]).astype(np.int64)
+    faces = _numeric(path, "f", raw["f"], np.int64)
     _check_shape(path, "f", faces, (None, 3))
     if faces.size and (faces.min() < 0 or faces.max() >= n_v):
         raise UserError(f"{path}: f: vertex index out of range 0..{n_v - 1}")
-    shapedirs = _as_dense(raw["shapedirs"]).astype(np.float32)
+    shapedirs = _numeric(path, "shapedirs", raw["shapedirs"], np.float32)
     _check_shape(path, "shapedirs", shapedirs, (n_v, 3, N_SHAPEDIRS))
-    posedirs = _as_dense(raw["posedirs"]).astype(np.float32)
+    posedirs = _numeric(path, "posedirs", raw["posedirs"], np.float32)
     _check_shape(path, "posedirs", posedirs, (n_v, 3, N_POSEDIRS))
-    j_regressor = _as_dense(raw["J_regressor"]).astype(np.float32)
+    j_regressor = _numeric(path, "J_regressor", raw["J_regressor"], np.float32)
     _check_shape(path, "J_regressor", j_regressor, (N_JOINTS, n_v))
-    weights = _as_dense(raw["weights"]).astype(np.float32)
+    weights = _numeric(path, "weights", raw["weights"], np.float32)
     _check_shape(path, "weights", weights, (n_v, N_JOINTS))
-    kintree = _as_dense(raw["kintree_table"]).astype(np.int64)
+    kintree = _numeric(path, "kintree_table", raw["kintree_table"], np.int64)
     _check_shape(path, "kintree_table", kintree, (2, N_JOINTS))
     parents = _parents_from_kintree(path, kintree)
 
     def opt(key: str, dtype: Any) -> np.ndarray | None:
-        return _as_dense(raw[key]).astype(dtype) if key in raw else None
+        return _numeric(path, key, raw[key], dtype) if key in raw else None
 
     uvs, uv_faces = opt("vt", np.float32), opt("ft", np.int32)
     if uv_faces is not None and uv_faces.shape != faces.shape:
         raise UserError(f"{path}: ft: expected shape {faces.shape} like f, got {uv_faces.shape}")
     landmarks: dict[str, int] = {}
     if "landmark_names" in raw and "landmark_indices" in raw:
-        landmarks = {str(n): int(i) for n, i in zip(raw["landmark_names"], raw["landmark_indices"], strict=True)}
+        try:
+            names, indices = raw["landmark_names"], raw["landmark_indices"]
+            landmarks = {str(n): int(i) for n, i in zip(names, indices, strict=True)}
+        except (TypeError, ValueError) as err:
+            raise UserError(
+                f"{path}: landmark_names/landmark_indices: expected names and integer indices ({err})"
+            ) from err
     metadata: dict[str, Any] = {}
     if "metadata" in raw:
         try:

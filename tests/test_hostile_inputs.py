@@ -1,0 +1,140 @@
+"""Hostile inputs outside the validator: a YAML alias bomb or a 100k-deep YAML as the config, a
+13500² PNG as a scan's texture, wrong value types in a head model, a checkpoint whose metadata asks
+for a huge tensor. Each is the smallest file that shows it, written here; each must end as one
+line (exit 2) or a skipped scan, without the work or the memory a decoded file would need."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, env=ENV, timeout=timeout
+    )
+
+
+def _one_line(child: subprocess.CompletedProcess) -> str:
+    assert child.returncode == 2, child.stderr[-2000:]
+    assert "Traceback" not in child.stderr
+    lines = [line for line in child.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def _alias_bomb() -> str:
+    """Nine levels of nine aliases each: 341 bytes that expand to 9**9 values."""
+    text = "a: &a [x, x, x, x, x, x, x, x, x]\n"
+    for level in range(1, 10):
+        name, prev = chr(97 + level), chr(96 + level)
+        text += f"{name}: &{name} [" + ", ".join([f"*{prev}"] * 9) + "]\n"
+    return text + "batch: {only: *j}\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        (_alias_bomb(), "through aliases"),
+        ("batch: " + "[" * 100_000 + "]" * 100_000 + "\n", "nested deeper than"),
+        ("batch:\n" + "".join(" " * (2 * i) + "-\n" for i in range(1, 100)), "nested deeper than"),
+    ],
+)
+def test_a_hostile_yaml_config_is_one_line_and_exit_2(tmp_path, text, fragment):
+    path = tmp_path / "config.yaml"
+    path.write_text(text)
+    line = _one_line(_cli("config", "check", str(path)))
+    assert str(path) in line and fragment in line
+
+
+def _png_1bit(width: int, height: int) -> bytes:
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    row = b"\0" * (1 + (width + 7) // 8)
+    comp = zlib.compressobj(9)
+    data = b"".join(comp.compress(row) for _ in range(height)) + comp.flush()
+    ihdr = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", data) + chunk(b"IEND", b"")
+
+
+def test_a_13500_squared_png_texture_is_refused_from_its_header(tmp_path):
+    png = tmp_path / "skin.png"
+    png.write_bytes(_png_1bit(13500, 13500))  # about 30 KB; 13500² float RGB would be 2 GB
+    code = (
+        "import resource, sys\n"
+        "from pipeline.data.scans import ScanError, read_texture\n"
+        "try:\n    read_texture(sys.argv[1])\nexcept ScanError as err:\n    print(str(err))\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    child = subprocess.run([sys.executable, "-c", code, str(png)], capture_output=True, text=True, env=ENV, timeout=120)
+    message, peak_kib = child.stdout.strip().splitlines()
+    assert "texture" in message and "not decoded" in message
+    assert int(peak_kib) < 600 * 1024  # the decoded image alone would be over 500 MB
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("v_template", np.array([["a", "b", "c"]])), ("f", np.array([[0.5, "x", None]], dtype=object))],
+)
+def test_wrong_value_types_in_a_head_model_are_one_line(tmp_path, key, value):
+    from pipeline.testing.tiny_head import tiny_head_model
+
+    model = tiny_head_model()
+    path = model.save_npz(tmp_path / "head.npz")
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays[key] = value
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    line = _one_line(_cli("head", "export", "--flame-model", str(bad), "--out", str(tmp_path / "h.ply")))
+    assert str(bad) in line and key in line
+
+
+def test_a_safetensors_header_claiming_a_57_gb_tensor_is_one_line(tmp_path):
+    header = {"big": {"dtype": "F32", "shape": [120_000, 120_000], "data_offsets": [0, 57_600_000_000]}}
+    raw = json.dumps(header).encode()
+    ckpt = tmp_path / "huge.safetensors"
+    ckpt.write_bytes(struct.pack("<Q", len(raw)) + raw + b"\0" * 64)
+    code = "import sys; from pipeline.model.checkpoint import load_checkpoint; load_checkpoint(sys.argv[1])"
+    cmd = [sys.executable, "-c", code, str(ckpt)]
+    child = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=120)
+    assert child.returncode == 1 and "UserError" in child.stderr, child.stderr[-2000:]
+    assert "MemoryError" not in child.stderr and "huge.safetensors" in child.stderr.splitlines()[-1]
+
+
+def test_checkpoint_metadata_asking_for_huge_networks_is_refused_before_they_are_built(tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from pipeline.testing.tiny_ganhead import write_tiny_checkpoint
+
+    src = write_tiny_checkpoint(tmp_path / "tiny.safetensors")
+    with safe_open(str(src), "pt") as fh:
+        meta = fh.metadata()
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118
+    doc = json.loads(meta["ganhead"])
+    doc["preset"]["color"]["width"] = 200_000  # 200000² float32 per layer: 160 GB
+    meta["ganhead"] = json.dumps(doc)
+    bad = tmp_path / "bad.safetensors"
+    save_file(tensors, str(bad), metadata=meta)
+    code = (
+        "import sys\nfrom pipeline.errors import UserError\n"
+        "from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint\n"
+        "try:\n    model_from_checkpoint(load_checkpoint(sys.argv[1]))\nexcept UserError as err:\n    print(err)\n"
+    )
+    child = subprocess.run([sys.executable, "-c", code, str(bad)], capture_output=True, text=True, env=ENV, timeout=300)
+    assert child.returncode == 0, child.stderr[-2000:]
+    line = child.stdout.strip()
+    assert "bad.safetensors" in line and ("far larger tensors" in line or "do not fit" in line), line
