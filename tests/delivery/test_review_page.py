@@ -158,3 +158,15 @@ def test_review_page_in_chromium(review_out: Path, tmp_path: Path):
         assert browser.errors() == []
     shot = Image.open(artifact_dir("review_page.png", tmp_path))
     assert shot.size == (1400, 1000) and np.asarray(shot.convert("L")).std() > 10
+
+
+def test_page_opened_from_disk_shows_the_cards_and_says_how_to_see_3d(delivered_run: Path):
+    with Chromium() as browser:
+        browser.navigate((delivered_run / "index.html").as_uri())
+        browser.wait_for("document.body.dataset.ready === 'true'")
+        assert browser.evaluate("document.querySelectorAll('.card').length") == 3
+        browser.evaluate("document.querySelector('.card .view3d').click()")
+        assert browser.evaluate(f"{VIEWER}.dataset.state") == "error"
+        assert browser.evaluate(f"{VIEWER}.dataset.error") == "file-url"
+        assert "python -m http.server" in browser.evaluate("document.getElementById('viewer-note').textContent")
+        assert browser.errors() == []  # nothing was fetched that could fail
