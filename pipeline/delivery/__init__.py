@@ -50,8 +50,9 @@ def add_params(
         else:
             try:
                 facts = avatar_params(out / files["usd"])
-            except (ValueError, OSError) as err:
-                problems.append(f"{entry['id']}: parameters not read: {err}")
+            except Exception as err:  # noqa: BLE001 - one unreadable avatar must not lose the run's summary files
+                detail = " ".join(str(err).split())[-300:]
+                problems.append(f"{entry['id']}: {files['usd']}: parameters not read: {type(err).__name__}: {detail}")
                 entry.pop("params", None)
                 continue
         entry["params"] = {**facts, "sizes": file_sizes(out, files)}

@@ -100,3 +100,19 @@ def test_a_rerun_reuses_the_parameters_and_rewrites_no_delivery_file(delivered_r
     run_batch(config_from_dict(TINY, "tiny"), out)
     assert {f: (out / f).stat().st_mtime_ns for f in files} == before
     assert manifest(out)["avatars"][0]["params"] == manifest(delivered_run)["avatars"][0]["params"]
+
+
+def test_an_unreadable_usd_is_one_line_and_the_others_keep_their_parameters(delivered_run: Path, tmp_path: Path):
+    import shutil
+
+    from pipeline.delivery import add_params
+
+    out = tmp_path / "out"
+    shutil.copytree(delivered_run, out, ignore=shutil.ignore_patterns(".cache"))
+    entries = manifest(out)["avatars"]
+    usd = out / entries[1]["files"]["usd"]
+    usd.write_bytes(b"not a usd file")
+    problems = add_params(out, entries, previous=None)
+    assert len(problems) == 1 and problems[0].startswith(f"{entries[1]['id']}: {entries[1]['files']['usd']}: ")
+    assert "\n" not in problems[0]
+    assert "params" not in entries[1] and entries[0]["params"]["skin_tone"] and entries[2]["params"]["betas"]
