@@ -26,7 +26,7 @@ BENCHES: dict[str, str] = {
     "synth": "pipeline.data.synth:bench_synth",
     "fit_flame": "pipeline.data.fit_flame:bench_fit_flame",
     "prepare": "pipeline.data.prepare:bench_prepare",
-    "build": "pipeline.build.avatar:bench_build",
+    "extract": "pipeline.stages.extract:bench_extract",
     "run": "pipeline.runner.bench:bench_run",
     "train": "pipeline.training.trainer:bench_train",
 }

@@ -89,11 +89,16 @@ class ModelSettings(_Section):
 class SourceSettings(_Section):
     """Where each avatar comes from."""
 
-    mode: Literal["sample", "fit", "head"] = Field(
+    mode: Literal["sample", "fit", "head", "codes"] = Field(
         "sample",
-        description="sample: new avatars from the model; fit: fit the scans below; head: the head model.",
+        description="sample: new avatars from the model; fit: fit the scans below; head: the head model; "
+        "codes: build the codes files below (what `ganhead sample` and `ganhead fit` write; `ganhead build`).",
     )
     scans: list[Path] = Field(default_factory=list, description="Scan files or folders to fit (mode: fit).")
+    codes: list[Path] = Field(
+        default_factory=list,
+        description="Codes files, or folders of <id>/<id>_codes.safetensors|npz, to build (mode: codes).",
+    )
     truncation: float = Field(
         DEFAULT_TRUNCATION,
         gt=0.0,
@@ -110,6 +115,8 @@ class SourceSettings(_Section):
     def _scans_for_fit(self) -> SourceSettings:
         if self.mode == "fit" and not self.scans:
             raise ConfigFieldError("scans", "mode 'fit' needs at least one scan")
+        if self.mode == "codes" and not self.codes:
+            raise ConfigFieldError("codes", "mode 'codes' needs at least one codes file or folder")
         return self
 
 

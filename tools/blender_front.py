@@ -22,10 +22,29 @@ import numpy as np
 from mathutils import Vector
 
 
-def _render_one(path: Path, size: int, samples: int) -> np.ndarray:
+def _strip(meshes: list, normal_maps: bool, authored_normals: bool) -> None:
+    """Diagnostics: drop the normal maps' links into the shaders, or the meshes' authored normals."""
+    if not normal_maps:
+        for mat in bpy.data.materials:
+            if mat.node_tree is None:
+                continue
+            for link in list(mat.node_tree.links):
+                if link.to_socket.name == "Normal":
+                    mat.node_tree.links.remove(link)
+    if not authored_normals:
+        for obj in meshes:
+            bpy.context.view_layer.objects.active = obj
+            with bpy.context.temp_override(object=obj, active_object=obj):
+                bpy.ops.mesh.customdata_custom_splitnormals_clear()
+
+
+def _render_one(
+    path: Path, size: int, samples: int, normal_maps: bool = True, authored_normals: bool = True
+) -> np.ndarray:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.wm.usd_import(filepath=str(path), import_usd_preview=True, import_skeletons=True)
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    _strip(meshes, normal_maps, authored_normals)
     bpy.context.view_layer.update()
     corners = np.array([o.matrix_world @ Vector(c) for o in meshes for c in o.bound_box])
     lo, hi = corners.min(axis=0), corners.max(axis=0)
@@ -38,7 +57,7 @@ def _render_one(path: Path, size: int, samples: int) -> np.ndarray:
     scene.cycles.samples = samples
     scene.render.resolution_x = scene.render.resolution_y = size
     scene.render.film_transparent = False
-    scene.view_settings.view_transform = "Standard"  # show the albedo's colours as authored
+    scene.view_settings.view_transform = "AgX"  # Blender's default: what an artist sees after import
     world = bpy.data.worlds.new("World")
     world.use_nodes = True
     world.node_tree.nodes["Background"].inputs[0].default_value = (0.35, 0.36, 0.4, 1.0)
@@ -76,8 +95,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("assets", type=Path, nargs="+")
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--samples", type=int, default=32)
+    parser.add_argument("--no-normal-map", action="store_true", help="Diagnostics: shade without the normal maps.")
+    parser.add_argument(
+        "--clear-normals", action="store_true", help="Diagnostics: drop the meshes' authored normals after import."
+    )
     args = parser.parse_args(argv)
-    tiles = [_render_one(p.resolve(), args.size, args.samples) for p in args.assets]
+    tiles = [
+        _render_one(p.resolve(), args.size, args.samples, not args.no_normal_map, not args.clear_normals)
+        for p in args.assets
+    ]
     sheet = np.concatenate(tiles, axis=1)
     img = bpy.data.images.new("sheet", sheet.shape[1], sheet.shape[0])
     rgba = np.concatenate([sheet[::-1].astype(np.float32) / 255.0, np.ones((*sheet.shape[:2], 1), np.float32)], axis=2)

@@ -1,24 +1,24 @@
-"""Build assets from model fields without the batch runner: `build_avatar`, `build_from_fields`.
+"""What the GANHead stages share that is not a stage: an avatar's fields, its codes files, its parts.
 
-- `pipeline.build.fields`: a GANHead + codes (or the analytic template) → numpy callables;
-- `pipeline.build.avatar`: the steps extract → lod → fields → rig → unwrap → bake → `AvatarAsset`;
-- `pipeline.build.codes`: the per-avatar codes files ``ganhead sample`` writes;
+- `pipeline.build.fields`: a GANHead + codes (or the analytic template) → numpy callables (model frame);
+- `pipeline.build.codes`: the per-avatar codes files (`write_codes` / `read_codes`: what ``ganhead
+  sample`` and ``ganhead fit`` write and the ``read_codes`` stage reads) and their latent hash;
+- `pipeline.build.parts`: the extracted surface split into skin, eyeballs, hair and clothing;
+- `pipeline.build.scan_albedo`: a scan's colours projected onto a fitted avatar;
 - `pipeline.build.textures`: writing the baked maps.
+
+The avatar itself is composed only by the stage graph (`pipeline.stages`, `pipeline.runner`);
+``ganhead build`` runs that graph on codes files.
 """
 
 from __future__ import annotations
 
-from pipeline.build.avatar import BuildSettings, build_avatar, build_from_fields, build_settings
 from pipeline.build.codes import AvatarCodes, find_codes, read_codes
 from pipeline.build.fields import AvatarFields, ganhead_fields, template_fields
 
 __all__ = [
     "AvatarCodes",
     "AvatarFields",
-    "BuildSettings",
-    "build_avatar",
-    "build_from_fields",
-    "build_settings",
     "find_codes",
     "ganhead_fields",
     "read_codes",

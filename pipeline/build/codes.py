@@ -1,6 +1,7 @@
-"""Per-avatar code files: what ``ganhead sample`` / ``ganhead fit`` write and ``ganhead build`` reads.
+"""Per-avatar code files: written here (`write_codes`, for ``ganhead sample`` / ``ganhead fit``), read here
+(`read_codes`, for ``ganhead build``'s ``read_codes`` stage).
 
-Layout: ``DIR/<id>/<id>_codes.safetensors`` (what `pipeline.cli.sample` writes) or
+Layout: ``DIR/<id>/<id>_codes.safetensors`` (what `write_codes` writes) or
 ``DIR/<id>/<id>_codes.npz``, holding 1-d float arrays ``z_shape``, ``z_detail``, ``z_color`` and
 optionally ``betas`` (≤ 100; absent = 0, a sampled avatar in the mean shape) plus ``expression``
 and ``pose`` (ignored here). Safetensors files may carry JSON metadata under ``"ganhead"``
@@ -9,6 +10,7 @@ and ``pose`` (ignored here). Safetensors files may carry JSON metadata under ``"
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from dataclasses import dataclass, field
@@ -70,9 +72,54 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return arrays, info if isinstance(info, dict) else {}
     try:
         with np.load(path, allow_pickle=False) as data:
-            return {k: np.asarray(data[k]) for k in data.files}, {}
+            arrays = {k: np.asarray(data[k]) for k in data.files}
     except (OSError, ValueError) as err:
         raise UserError(f"{path}: not a readable .npz file ({err})") from err
+    info: dict[str, Any] = {}
+    for key in ("seed", "index"):  # provenance an .npz may carry as 0-d arrays
+        value = arrays.pop(key, None)
+        if value is not None and value.shape == () and value.dtype.kind in "iu":
+            info[key] = int(value)
+    scan = arrays.pop("scan", None)
+    if scan is not None and scan.shape == () and scan.dtype.kind == "U":
+        info["scan"] = str(scan)
+    return arrays, info
+
+
+def write_codes(path: str | Path, codes: Any, metadata: dict[str, Any], extra: dict[str, Any] | None = None) -> Path:
+    """Write one avatar's codes as ``<id>_codes.safetensors`` (atomically), the format `read_codes` reads.
+
+    Args:
+        path: the file to write.
+        codes: anything with ``z_shape``, ``z_detail``, ``z_color`` (arrays or tensors; flattened).
+        metadata: JSON facts stored under the ``"ganhead"`` metadata key (seed, index, scan …).
+        extra: further 1-d arrays (``betas`` (≤ 100), ``expression``, ``pose``), float32.
+    """
+    from safetensors.numpy import save_file
+
+    from pipeline.atomic import atomic_path
+
+    def flat(value: Any) -> np.ndarray:
+        if hasattr(value, "detach"):
+            value = value.detach().cpu().numpy()
+        return np.ascontiguousarray(np.asarray(value, dtype=np.float32).reshape(-1))
+
+    arrays = {name: flat(getattr(codes, name)) for name in REQUIRED}
+    arrays.update({name: flat(value) for name, value in (extra or {}).items()})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        save_file(arrays, str(tmp), metadata={"ganhead": json.dumps(metadata, sort_keys=True)})
+    return path
+
+
+def codes_id(path: str | Path) -> str:
+    """The avatar id a codes file names: its name without ``_codes.safetensors|npz``, sanitised."""
+    stem = Path(path).name
+    for suffix in SUFFIXES:
+        if stem.endswith(suffix):
+            stem = stem[: -len(suffix)]
+    return sanitize_id(stem)
 
 
 def read_codes(path: str | Path, avatar_id: str | None = None) -> AvatarCodes:
@@ -101,12 +148,8 @@ def read_codes(path: str | Path, avatar_id: str | None = None) -> AvatarCodes:
     betas = out.get("betas", np.zeros(100))
     if betas.shape[0] > 100:
         raise UserError(f"{path}: betas: expected at most 100 values, got {betas.shape[0]}")
-    stem = path.name
-    for suffix in SUFFIXES:
-        if stem.endswith(suffix):
-            stem = stem[: -len(suffix)]
     return AvatarCodes(
-        avatar_id=sanitize_id(avatar_id or stem),
+        avatar_id=sanitize_id(avatar_id) if avatar_id else codes_id(path),
         z_shape=out["z_shape"].astype(np.float32),
         z_detail=out["z_detail"].astype(np.float32),
         z_color=out["z_color"].astype(np.float32),
@@ -140,3 +183,11 @@ def find_codes(source: str | Path) -> list[Path]:
             "(write them with `ganhead sample`)"
         )
     return found
+
+
+def latent_hash(codes: AvatarCodes) -> str:
+    """sha256 (hex, first 16) over the codes and β as float32."""
+    digest = hashlib.sha256()
+    for arr in (codes.z_shape, codes.z_detail, codes.z_color, codes.betas):
+        digest.update(np.ascontiguousarray(arr, dtype=np.float32).tobytes())
+    return digest.hexdigest()[:16]

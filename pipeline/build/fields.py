@@ -244,7 +244,7 @@ class GanheadFields:
         """(N, 3) points → W (N, 5), E (N, 3, 50), P (N, 36, 3) float32 of C at D(x, β), model units.
 
         E is scaled by the part field's `GANHead.expression_gate` (hair and clothing do not follow
-        expressions); eyeball vertices are made rigid by their part (`pipeline.build.avatar.lod_bases`).
+        expressions); eyeball vertices are made rigid by their part (`pipeline.stages._rigging.lod_bases`).
         """
         if len(points) == 0:
             return np.zeros((0, 5), np.float32), np.zeros((0, 3, 50), np.float32), np.zeros((0, 36, 3), np.float32)

@@ -24,7 +24,8 @@ from typing import Any
 
 import typer
 
-from pipeline.atomic import atomic_path, atomic_write_text
+from pipeline.atomic import atomic_write_text
+from pipeline.build.codes import write_codes
 from pipeline.cli._common import console
 from pipeline.config import SourceSettings
 from pipeline.errors import UserError, WorkFailed
@@ -49,21 +50,6 @@ def _load(checkpoint: Path | None, flame_model: Path | None) -> tuple[Any, Any, 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
-
-
-def _write_codes(path: Path, codes: Any, metadata: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
-    import torch
-    from safetensors.torch import save_file
-
-    tensors = {
-        "z_shape": codes.z_shape.reshape(-1).contiguous(),
-        "z_detail": codes.z_detail.reshape(-1).contiguous(),
-        "z_color": codes.z_color.reshape(-1).contiguous(),
-    }
-    for name, value in (extra or {}).items():
-        tensors[name] = torch.as_tensor(value, dtype=torch.float32).reshape(-1).contiguous()
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"ganhead": json.dumps(metadata, sort_keys=True)})
 
 
 SOURCE_DEFAULTS = SourceSettings()  # the config's sampling defaults, shared with `ganhead run`
@@ -159,7 +145,7 @@ def sample(
         ply = write_ply(folder / f"{avatar}.ply", model.frame.to_metres(mesh.vertices), mesh.faces, mesh.colors)
         meta = {"id": avatar, "checkpoint": str(path), "frame": "metres, neutral canonical pose", **info[k]}
         extra = {} if interpolate is not None else {"betas": betas[k]}
-        _write_codes(folder / f"{avatar}_codes.safetensors", select(codes, k), meta, extra)
+        write_codes(folder / f"{avatar}_codes.safetensors", select(codes, k), meta, extra)
         records.append({**meta, "mesh": ply.relative_to(out).as_posix(), "vertices": len(mesh.vertices)})
         console.print(f"{avatar}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces → {ply}", markup=False)
     _write_json(out / "samples.json", {"checkpoint": str(path), "avatars": records})
@@ -281,7 +267,7 @@ def fit(
             "frame": "metres, canonical pose, own β",
         }
         extra = {"betas": result.betas, "expression": result.expression, "pose": result.pose}
-        _write_codes(folder / f"{scan_id}_codes.safetensors", result.codes, meta, extra)
+        write_codes(folder / f"{scan_id}_codes.safetensors", result.codes, meta, extra)
         _write_json(
             folder / f"{scan_id}_fit.json",
             {

@@ -33,6 +33,37 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n.astype(np.float32)
 
 
+def limit_deviation(normals: np.ndarray, reference: np.ndarray, max_deg: float, cut_deg: float = 90.0) -> np.ndarray:
+    """Detail normals turned back toward the surface's own normals where they stray too far.
+
+    A deviation θ up to ``max_deg`` is kept; beyond it the kept angle falls linearly from ``max_deg``
+    at ``max_deg`` to 0 at ``cut_deg`` (and stays 0 past it), so a normal that points across or
+    into the surface, which no real skin detail does, shades like the geometry. Continuous in θ.
+
+    Args:
+        normals: (N, 3) detail normals (any length; zero rows become ``reference``).
+        reference: (N, 3) unit geometric normals, same frame (a zero row keeps its detail normal).
+        max_deg: largest deviation kept as is, degrees.
+        cut_deg: deviation from which the geometric normal is used, degrees (> ``max_deg``).
+
+    Returns:
+        (N, 3) float64 unit normals.
+    """
+    n = np.asarray(normals, np.float64)
+    g = np.asarray(reference, np.float64)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    cos = np.clip((n * g).sum(axis=1), -1.0, 1.0)
+    theta = np.arccos(cos)
+    lo, hi = np.radians(max_deg), np.radians(cut_deg)
+    kept = np.where(theta <= lo, theta, lo * np.clip((hi - theta) / max(hi - lo, 1e-9), 0.0, 1.0))
+    side = n - cos[:, None] * g
+    length = np.linalg.norm(side, axis=1, keepdims=True)
+    side = np.where(length > 1e-9, side / np.maximum(length, 1e-12), 0.0)
+    out = g * np.cos(kept)[:, None] + side * np.sin(kept)[:, None]
+    out = np.where(np.linalg.norm(g, axis=1, keepdims=True) > 0.5, out, n)  # no reference: keep the detail
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+
+
 def top_influences(weights: np.ndarray, k: int = INFLUENCES) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` largest influences per vertex, sorted by weight and renormalised.
 

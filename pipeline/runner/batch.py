@@ -20,6 +20,7 @@ import contextlib
 import errno
 import hashlib
 import os
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -85,6 +86,9 @@ class BatchResult:
         return int(self.manifest["summary"]["stage_runs"])
 
 
+SAFE_ID = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")  # an id an input may name: a file name and a USD prim name
+
+
 def avatar_seed(batch_seed: int, index: int) -> int:
     """Avatar ``index``'s seed, derived from the batch seed (31-bit, sha256-based, stable everywhere)."""
     digest = hashlib.sha256(f"ganhead-avatar:{batch_seed}:{index}".encode()).digest()
@@ -108,9 +112,12 @@ def avatar_specs(config: Config, source: str = "config", registry: StageRegistry
     inputs = registry.get(name).avatar_inputs(config, source) if name in registry else None
     if inputs is not None:
         mode = config.source.mode
+        ids = [f"{batch.id_prefix}_{i:0{ID_DIGITS}d}" for i in range(len(inputs))]
+        named = [getattr(ref, "avatar_id", None) for ref in inputs]  # inputs that name their avatar (codes files)
+        if all(isinstance(n, str) and SAFE_ID.fullmatch(n) for n in named) and len(set(named)) == len(named):
+            ids = named
         return [
-            AvatarSpec(f"{batch.id_prefix}_{i:0{ID_DIGITS}d}", i, avatar_seed(batch.seed, i), mode, ref.mesh, ref)
-            for i, ref in enumerate(inputs)
+            AvatarSpec(ids[i], i, avatar_seed(batch.seed, i), mode, ref.mesh, ref) for i, ref in enumerate(inputs)
         ]
     return [
         AvatarSpec(batch.avatar_id(i), i, avatar_seed(batch.seed, i), config.source.mode) for i in range(batch.count)

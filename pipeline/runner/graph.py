@@ -26,6 +26,7 @@ MODE_STAGES: dict[str, tuple[str, ...]] = {
     "head": ("head", "export", "validate", "preview"),
     "sample": ("sample", *MODEL_STAGES, "export", "validate", "preview"),
     "fit": ("fit", *MODEL_STAGES, "export", "validate", "preview"),
+    "codes": ("read_codes", *MODEL_STAGES, "export", "validate", "preview"),
 }
 
 

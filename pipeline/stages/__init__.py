@@ -5,7 +5,7 @@ Each stage is a small class with declared metadata (`pipeline.api.Stage`); heavy
 cheap. Per ``source.mode`` (`pipeline.runner.graph.MODE_STAGES`):
 
 - ``head``: head → export → validate → preview;
-- ``sample`` / ``fit``: sample | fit (codes) → extract (surface) → lod (lods) → unwrap (uvs) →
+- ``sample`` / ``fit`` / ``codes``: sample | fit | read_codes (codes) → extract (surface) → lod (lods) → unwrap (uvs) →
   bake (textures) → rig (asset) → export → validate → preview.
 Plug-in stages register through the ``ganhead.stages`` entry-point group instead
 (`pipeline.runner.registry`).
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from pipeline.runner.stage import Stage
 from pipeline.stages.bake import BakeStage
+from pipeline.stages.codes_file import CodesFileStage
 from pipeline.stages.export import ExportStage
 from pipeline.stages.extract import ExtractStage
 from pipeline.stages.fit import FitStage
@@ -30,6 +31,7 @@ BUILTIN_STAGES: dict[str, type[Stage]] = {
     "head": HeadStage,
     "sample": SampleStage,
     "fit": FitStage,
+    "read_codes": CodesFileStage,
     "extract": ExtractStage,
     "lod": LodStage,
     "unwrap": UnwrapStage,
@@ -43,6 +45,7 @@ BUILTIN_STAGES: dict[str, type[Stage]] = {
 __all__ = [
     "BUILTIN_STAGES",
     "BakeStage",
+    "CodesFileStage",
     "ExportStage",
     "ExtractStage",
     "FitStage",

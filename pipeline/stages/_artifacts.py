@@ -36,7 +36,7 @@ from pipeline.runner.stage import Artifact, StageContext
 
 CODE_ARRAYS = ("z_shape", "z_detail", "z_color")
 FIT_ARRAYS = ("expression", "pose", "scan_points", "scan_colors", "scan_normals")
-CHUNK = 65_536  # points per network call (as `pipeline.build.avatar.BuildSettings.chunk`)
+CHUNK = 65_536  # points per network call of the stages
 
 
 # ------------------------------------------------------------------------------------------ codes

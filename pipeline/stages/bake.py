@@ -1,12 +1,12 @@
 """``bake``: albedo and tangent-space normal maps per LOD, baked from the full-resolution surface.
 
 For every LOD and its atlas, texels are projected onto the ``surface`` artifact and T's colour and
-N's detail normals (evaluated there by ``extract``) are interpolated (`pipeline.build.avatar.bake_lod`
+N's detail normals (evaluated there by ``extract``) are interpolated (`bake_lod`
 over `pipeline.geometry.bake.bake_maps`, a per-face lattice at the extraction grid's spacing).
 The normal map is relative to the asset's own vertex normals, i.e. those of the LOD's *bind
 points* (canonical points minus the pose correctives at the canonical pose), which is what the
 exporters' MikkTSpace tangents are computed from; the bind points need C's pose bases at the LOD
-vertices, so this stage evaluates them (`pipeline.build.avatar.lod_bind_points`; the ``rig``
+vertices, so this stage evaluates them (`pipeline.stages._rigging.lod_bind_points`; the ``rig``
 stage computes the same points again with the rest of the rig, a cheap network pass).
 
 Maps are written with OpenImageIO as ``maps/<lod>_{albedo,normal}.<ext>`` in ``bake.format``
@@ -17,14 +17,19 @@ too and the asset uses those; the EXR masters stay in this stage's cached artifa
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import Field
 
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from pipeline.config import Config
+    from pipeline.geometry.bake import BakedMaps, SurfaceLocator
+    from pipeline.geometry.lod import LodLevel
+    from pipeline.geometry.uv import UvLayout
 
 
 class BakeSettings(StageSettings):
@@ -37,6 +42,69 @@ class BakeSettings(StageSettings):
         description="grid: project a per-face lattice at the extraction grid's spacing (or the texel size, if "
         "coarser) and interpolate; texels: project every texel.",
     )
+
+
+def bake_lod(
+    points: np.ndarray,
+    faces: np.ndarray,
+    bind: np.ndarray,
+    layout: UvLayout,
+    locator: SurfaceLocator,
+    src_color: np.ndarray,
+    src_normal: np.ndarray,
+    padding: int,
+    spacing: float | None,
+) -> tuple[np.ndarray, BakedMaps]:
+    """Albedo and tangent-space normal maps of one LOD, relative to its bind points' normals.
+
+    Args:
+        points: (V, 3) float LOD vertices, model frame (what texels project from).
+        faces: (F, 3) int LOD triangles.
+        bind: (V, 3) float32 the LOD's bind points in metres (`pipeline.stages._rigging.lod_bind_points`).
+        layout: its atlas (the ``unwrap`` stage's).
+        locator: the full-resolution surface (`pipeline.geometry.bake.surface_locator`, model frame).
+        src_color: (V_src, 3) colour at the surface's vertices.
+        src_normal: (V_src, 3) detail normals there.
+        padding: chart dilation, texels (``bake.padding``).
+        spacing: bake lattice spacing (model units; the extraction grid's), or None for every texel.
+
+    Returns:
+        (V, 3) float32 the asset's vertex normals (of ``bind``) and the `BakedMaps`.
+    """
+    from pipeline.geometry.attributes import vertex_normals
+    from pipeline.geometry.bake import bake_maps
+
+    normals = vertex_normals(bind, faces)
+    maps = bake_maps(
+        points,
+        faces,
+        normals,
+        layout.uvs,
+        layout.uv_faces,
+        layout.size,
+        locator,
+        src_color,
+        src_normal,
+        padding=padding,
+        tangent_points=bind,
+        sample_spacing=spacing,
+    )
+    return normals, maps
+
+
+def lod_facts(level: LodLevel, layout: UvLayout, maps: BakedMaps) -> dict[str, Any]:
+    """What ``metadata["build"]["lods"]`` records of one LOD (no timings)."""
+    return {
+        "name": level.name,
+        "budget": level.budget,
+        "faces": level.n_faces,
+        "points": level.n_points,
+        "watertight": level.watertight,
+        "charts": layout.n_charts,
+        "texture_size": layout.size,
+        "texel_coverage": round(float(maps.covered.mean()), 4),
+        "bake_samples": maps.n_samples,
+    }
 
 
 class BakeStage(Stage):
@@ -53,7 +121,6 @@ class BakeStage(Stage):
         return BakeSettings(format=config.bake.format, padding=config.bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: BakeSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.build.avatar import bake_lod, lod_bind_points, lod_facts, rigid_joints
         from pipeline.build.textures import write_maps
         from pipeline.geometry.bake import surface_locator
         from pipeline.runner.stage import StageFailed
@@ -66,6 +133,7 @@ class BakeStage(Stage):
             load_uvs,
             one_torch_thread,
         )
+        from pipeline.stages._rigging import lod_bind_points, rigid_joints
 
         codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
         surface, surface_facts = load_surface(inputs["surface"])

@@ -2,11 +2,16 @@
 
 G at D(x, β) (`pipeline.build.fields.ganhead_fields` of the checkpoint's model and the avatar's
 codes and β) is evaluated coarse to fine in the cube around the subject's canonical FLAME
-(largest extent × ``margin``) and meshed by marching cubes; the head component and its parts (the
-eyes) are kept (`pipeline.build.avatar.extract_canonical` over `pipeline.geometry.extract`). T's
+(largest extent × ``margin``; a part-aware model: the whole bust, cut flat below the chest) and
+meshed by marching cubes; the head component and its parts are kept and composed into skin,
+eyeballs, hair and clothing (`extract_canonical` over `pipeline.geometry.extract` and
+`pipeline.build.parts`). T's
 colour and N's detail normals are evaluated at the surface's vertices here too, in one network
 pass, so the bake only interpolates them and a texture-size change does not query the networks
-again. Everything is in the model frame (FLAME ×6, canonical-with-β space).
+again. Detail normals that stray more than ``detail_normal_max_deg`` from the surface's own normals
+are turned back toward them (`pipeline.geometry.attributes.limit_deviation`): N is unreliable
+where the surface is (under the nose, in the corners of the mouth), and a normal pointing across
+the surface renders as a black patch in every DCC. Everything is in the model frame (FLAME ×6, canonical-with-β space).
 
 A field with no surface inside the grid stops the avatar (a deterministic, cached refusal).
 """
@@ -46,13 +51,75 @@ class ExtractSettings(StageSettings):
     min_part_fraction: float = Field(
         0.005, ge=0.0, le=1.0, description="Extra components (eyes) are kept when their area ≥ this × the head's."
     )
+    detail_normal_max_deg: float = Field(
+        25.0,
+        gt=0.0,
+        lt=90.0,
+        description="N's detail normals are kept up to this angle from the surface's normals; beyond it they "
+        "turn back toward them, fully at 90° (a normal across the surface shades black).",
+    )
+
+
+def extract_canonical(fields: Any, settings: ExtractSettings, chunk: int) -> Any:
+    """MISE + marching cubes of G in the cube around the subject's canonical FLAME, split into parts.
+
+    With a part head the surface comes back as skin, eyeballs, hair and clothing
+    (`pipeline.build.parts.compose_parts`).
+
+    Args:
+        fields: the avatar's `pipeline.build.fields.AvatarFields` (occupancy, FLAME vertices and eye
+            anchors, model frame).
+        settings: resolution, MISE start, margin, near, dilation, min_part_fraction.
+        chunk: points per network call.
+
+    Returns:
+        The `pipeline.geometry.extract.Surface` (model frame); empty arrays when the occupancy has no
+        surface in the grid.
+    """
+    from pipeline.build.parts import bust_extraction, compose_parts
+    from pipeline.geometry.extract import extract_surface, grid_around
+
+    occupancy = fields.occupancy
+    if fields.parts is None:
+        grid = grid_around(fields.flame_vertices, settings.resolution, settings.margin)
+    else:  # a part-aware model: the whole bust, cut flat below the neck
+        grid, occupancy = bust_extraction(fields, settings.resolution)
+    surface = extract_surface(
+        occupancy,
+        grid,
+        start=settings.mise_start,
+        near=settings.near,
+        dilation=settings.dilation,
+        min_part_fraction=settings.min_part_fraction,
+        anchors=fields.anchors,
+        drop_unanchored=bool(fields.anchors),  # blobs in empty space are not parts; eyeballs are
+        chunk=chunk,
+    )
+    return compose_parts(surface, fields)
+
+
+def surface_facts(surface: Any, settings: ExtractSettings) -> dict[str, Any]:
+    """What the asset's ``metadata["build"]`` records of the extraction (no timings)."""
+    from pipeline.geometry.extract import refinement_levels
+
+    return {
+        "resolution": settings.resolution,
+        "mise_start": settings.resolution // 2 ** refinement_levels(settings.resolution, settings.mise_start),
+        "evaluations": surface.n_evaluations,
+        "dense_evaluations": surface.n_dense,
+        "evaluation_ratio": round(surface.evaluation_ratio, 5),
+        "surface_faces": int(surface.faces.shape[0]),
+        "surface_points": int(surface.points.shape[0]),
+        "watertight": surface.watertight,
+        "parts": list(surface.part_names),
+    }
 
 
 class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 2
+    version = 3
     Settings = ExtractSettings
     inputs = ("codes",)
     outputs = ("surface",)
@@ -64,22 +131,13 @@ class ExtractStage(Stage):
     def run(self, inputs: Mapping[str, Artifact], settings: ExtractSettings, ctx: StageContext) -> dict[str, dict]:
         import numpy as np
 
-        from pipeline.build.avatar import BuildSettings, extract_canonical, surface_facts
-        from pipeline.config import ExtractSettings as ExtractSection
+        from pipeline.geometry.attributes import limit_deviation, vertex_normals
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, one_torch_thread, save_surface
 
         codes, extra = load_codes(inputs["codes"], ctx.avatar.id)
-        build = BuildSettings(
-            extract=ExtractSection(resolution=settings.resolution, mise_start=settings.mise_start),
-            margin=settings.margin,
-            near=settings.near,
-            dilation=settings.dilation,
-            min_part_fraction=settings.min_part_fraction,
-            chunk=CHUNK,
-        )
         with one_torch_thread():
             fields = avatar_fields(ctx, codes)
-            surface = extract_canonical(fields, build)
+            surface = extract_canonical(fields, settings, CHUNK)
             if surface.faces.shape[0] == 0:
                 raise StageFailed("the occupancy has no surface inside the extraction grid")
             color, normal = fields.surface(surface.points)
@@ -99,9 +157,10 @@ class ExtractStage(Stage):
                     normal,
                     samples,
                 )
+        normal = limit_deviation(normal, vertex_normals(surface.points, surface.faces), settings.detail_normal_max_deg)
         grid = surface.grid
         facts = {
-            **surface_facts(surface, build),
+            **surface_facts(surface, settings),
             "part_names": list(surface.part_names),
             "grid": {"origin": list(grid.origin), "side": grid.side, "resolution": grid.resolution},
             "spacing": grid.spacing,
@@ -118,3 +177,86 @@ class ExtractStage(Stage):
         }
         save_surface(ctx.output_dir("surface"), arrays, facts)
         return {"surface": facts}
+
+
+# ---------------------------------------------------------------------------------------- bench
+
+
+def _chamfer(a: Any, b: Any) -> float:
+    """Symmetric mean nearest-neighbour distance between two point sets."""
+    from scipy.spatial import cKDTree
+
+    da, _ = cKDTree(b).query(a, workers=-1)
+    db, _ = cKDTree(a).query(b, workers=-1)
+    return float(0.5 * (da.mean() + db.mean()))
+
+
+def bench_extract(
+    resolution: int = 256,
+    dense: bool = True,
+    start: int = 32,
+    samples: int = 400_000,
+    lattice: int = 129,
+) -> dict[str, Any]:
+    """MISE's savings and speed at the defaults, on this machine, on an analytic head-like occupancy.
+
+    The occupancy is the embedded head model's template in the canonical pose as a signed
+    distance (×50 per model unit, sign by fast winding number) sampled on a ``lattice``³ grid and
+    interpolated (`pipeline.build.fields.template_fields`), so the numbers do not depend on a
+    checkpoint. Measured: MISE against a dense grid at ``resolution``: evaluations, ratio,
+    Chamfer distance between the two surfaces as a fraction of the head size (largest extent).
+    The whole job's stage times are the ``run`` bench's.
+
+    Args:
+        resolution: final grid resolution.
+        dense: also evaluate the dense grid (ratio and Chamfer).
+        start: coarsest MISE resolution.
+        samples: surface samples of the analytic signed distance.
+        lattice: lattice of the analytic field (0 = exact evaluation, much slower).
+
+    Returns:
+        flat metrics (seconds, counts, ratios).
+    """
+    import time
+
+    import numpy as np
+    import torch
+
+    from pipeline.build.fields import template_fields
+    from pipeline.geometry.extract import dense_occupancy, grid_around, mise_occupancy, surface_from_grid
+    from pipeline.model.head_model import load_head_model
+
+    head = load_head_model()
+    t0 = time.perf_counter()
+    fields = template_fields(head, samples=samples, lattice=lattice or None)
+    out: dict[str, Any] = {
+        "resolution": resolution,
+        "torch_threads": torch.get_num_threads(),
+        "analytic_setup_seconds": round(time.perf_counter() - t0, 2),
+    }
+    grid = grid_around(fields.flame_vertices, resolution, 1.1)
+    t0 = time.perf_counter()
+    mise = mise_occupancy(fields.occupancy, grid, start)
+    out["mise_seconds"] = round(time.perf_counter() - t0, 2)
+    out["mise_evaluations"] = mise.n_evaluations
+    out["dense_evaluations"] = grid.n_points
+    out["mise_ratio"] = round(mise.n_evaluations / grid.n_points, 4)
+    t0 = time.perf_counter()
+    surf_m = surface_from_grid(mise, anchors=fields.anchors)
+    mc_seconds = time.perf_counter() - t0
+    out["marching_cubes_seconds"] = round(mc_seconds, 2)
+    out["surface_faces"] = int(surf_m.faces.shape[0])
+    out["watertight"] = surf_m.watertight
+    if dense:
+        t0 = time.perf_counter()
+        full = dense_occupancy(fields.occupancy, grid)
+        out["dense_seconds"] = round(time.perf_counter() - t0, 2)
+        surf_d = surface_from_grid(full, anchors=fields.anchors)
+        size = float(np.max(np.ptp(surf_d.points, axis=0)))
+        chamfer = _chamfer(surf_m.points, surf_d.points)
+        out["chamfer_model_units"] = round(chamfer, 7)
+        out["chamfer_fraction_of_head"] = round(chamfer / size, 7)
+        out["identical_to_dense"] = bool(
+            np.array_equal(surf_m.points, surf_d.points) and np.array_equal(surf_m.faces, surf_d.faces)
+        )
+    return out

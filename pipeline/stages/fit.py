@@ -245,8 +245,7 @@ class FitStage(Stage):
         return find_scans(config.source.scans, source)
 
     def run(self, inputs: Mapping[str, Artifact], settings: FitStageSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.build.avatar import latent_hash
-        from pipeline.build.codes import AvatarCodes
+        from pipeline.build.codes import AvatarCodes, latent_hash
         from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
         from pipeline.data.scans import ScanError
         from pipeline.model.fitting import FitConfig, fit_scan, fit_target_from_arrays

@@ -4,7 +4,7 @@ At every LOD vertex C(D(x, β)) gives the skin weights W (4 influences kept), th
 bases E and the 36 pose-corrective bases P; they become ``exp_*``, ``pose_*`` and the 52 ARKit
 blendshapes (the head model's ARKit maps), the bind points are the canonical points minus the pose
 correctives at the canonical pose, and the skeleton is FLAME's at J(β) bound in the canonical pose
-(`pipeline.build.avatar.rig_lods` over `pipeline.geometry.rig`). With the atlases (``uvs``) and
+(`pipeline.stages._rigging.rig_lods` over `pipeline.geometry.rig`). With the atlases (``uvs``) and
 baked maps (``textures``) this makes the avatar's `AvatarAsset` (metres, Y up, face +Z), stored as
 the ``asset`` artifact (`pipeline.runner.asset_io.save_asset`, textures copied in).
 
@@ -16,12 +16,62 @@ give byte-identical assets).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
+    import numpy as np
+
+    from pipeline.asset import LodMesh
     from pipeline.config import Config
+    from pipeline.geometry.rig import LodRig
+    from pipeline.geometry.uv import UvLayout
+
+
+def lod_mesh(
+    name: str,
+    faces: np.ndarray,
+    face_parts: dict[str, np.ndarray],
+    rig: LodRig,
+    layout: UvLayout,
+    normals: np.ndarray,
+    textures: dict[str, Path],
+) -> LodMesh:
+    """One LOD of the asset from its rig, atlas, normals and texture files (asset frame)."""
+    import numpy as np
+
+    from pipeline.asset import LodMesh
+
+    return LodMesh(
+        name=name,
+        points=rig.points,
+        faces=np.asarray(faces).astype(np.int32),
+        uvs=layout.uvs,
+        uv_faces=layout.uv_faces,
+        joint_indices=rig.joint_indices,
+        joint_weights=rig.joint_weights,
+        normals=normals,
+        blendshapes=rig.blendshapes,
+        textures=textures,
+        face_parts=face_parts,
+    )
+
+
+def asset_metadata(
+    betas: np.ndarray, budgets: list[int], meshes: list[LodMesh], metadata: dict[str, Any] | None
+) -> dict[str, Any]:
+    """``AvatarAsset.metadata`` before ``build``: β, the LOD budgets and reached counts, then ``metadata``."""
+    import numpy as np
+
+    return {
+        "betas": [float(b) for b in np.asarray(betas, dtype=np.float32)],
+        "lod_face_budgets": [int(b) for b in budgets],
+        "lod_faces": [m.n_faces for m in meshes],
+        **(metadata or {}),
+    }
 
 
 class RigSettings(StageSettings):
@@ -43,10 +93,10 @@ class RigStage(Stage):
 
     def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.asset import AvatarAsset
-        from pipeline.build.avatar import asset_metadata, lod_mesh, rig_lods, rig_maps_of, rigid_joints
         from pipeline.geometry.attributes import vertex_normals
         from pipeline.runner.asset_io import save_asset
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
+        from pipeline.stages._rigging import rig_lods, rig_maps_of, rigid_joints
 
         codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
         lods = load_lods(inputs["lods"])
@@ -71,6 +121,12 @@ class RigStage(Stage):
             extra["seed"] = int(info["seed"])
         if info.get("scan"):
             extra["scan"] = str(info["scan"])
+        if info["source"] == "codes":  # the provenance the codes file records (`ganhead sample`: seed, fit: scan)
+            recorded = info.get("info", {})
+            if isinstance(recorded.get("seed"), int) and not isinstance(recorded.get("seed"), bool):
+                extra["seed"] = int(recorded["seed"])
+            if isinstance(recorded.get("scan"), str) and recorded["scan"]:
+                extra["scan"] = recorded["scan"]
         surface = inputs["surface"].meta
         skip = ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction")
         build = {k: v for k, v in surface.items() if k not in skip}

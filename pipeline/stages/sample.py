@@ -62,8 +62,7 @@ class SampleStage(Stage):
         )
 
     def run(self, inputs: Mapping[str, Artifact], settings: SampleSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.build.avatar import latent_hash
-        from pipeline.build.codes import AvatarCodes
+        from pipeline.build.codes import AvatarCodes, latent_hash
         from pipeline.model.sampling import sample_betas, sample_codes
         from pipeline.stages._artifacts import save_codes
 

@@ -1,6 +1,6 @@
 """``unwrap``: a UV atlas per LOD, charted and packed by xatlas for that LOD's texture size.
 
-`pipeline.build.avatar.unwrap_lod` (`pipeline.geometry.uv.unwrap`) on every LOD of the ``lods``
+`pipeline.geometry.uv.unwrap` on every LOD of the ``lods``
 artifact. The atlas depends on the texture size (charts are packed at most that many texels
 wide, with ``bake.padding`` texels between them), which is why a change of ``bake.texture_sizes``
 or ``bake.padding`` reruns this stage and everything after it, and nothing before.
@@ -51,7 +51,7 @@ class UnwrapStage(Stage):
         return UnwrapSettings(texture_sizes=list(config.bake.texture_sizes), padding=config.bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: UnwrapSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.build.avatar import unwrap_lod
+        from pipeline.geometry.uv import unwrap
         from pipeline.runner.stage import StageFailed
         from pipeline.stages._artifacts import load_lods, save_uvs
 
@@ -61,7 +61,7 @@ class UnwrapStage(Stage):
                 f"{len(lods)} LODs but {len(settings.texture_sizes)} texture sizes (bake.texture_sizes: one per LOD)"
             )
         layouts = [
-            unwrap_lod(level.points, level.faces, size, settings.padding, settings.max_chart_fraction)
+            unwrap(level.points, level.faces, size, settings.padding, max_chart_fraction=settings.max_chart_fraction)
             for level, size in zip(lods, settings.texture_sizes, strict=True)
         ]
         facts = save_uvs(ctx.output_dir("uvs"), [level.name for level in lods], layouts)

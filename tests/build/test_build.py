@@ -1,140 +1,84 @@
-"""End to end: an untrained small GANHead → AvatarAsset → USD + GLB that the validator passes."""
+"""``ganhead build``: codes files → the assets of ``ganhead run`` (the same stage graph, ``source.mode: codes``)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
-import torch
+from safetensors.numpy import load_file
 
-import exporters.usd  # noqa: F401  (registers the schema before any stage exists)
-from exporters.gltf import export_glb
-from exporters.usd import export_usd
-from pipeline.build import AvatarCodes, build_avatar, build_settings, ganhead_fields, read_codes
-from pipeline.build.avatar import bench_build, load_model
+from pipeline.build import read_codes
+from pipeline.build.codes import write_codes
 from pipeline.cli import build as build_cli
 from pipeline.errors import UserError
-from pipeline.geometry.rig import canonical_pose
-from pipeline.geometry.skinning import skin_lod
-from pipeline.model.head_model import load_head_model
+from pipeline.runner.asset_io import load_asset
 from pipeline.validation import validate_paths
 
-TINY = {"lod_faces": [800, 200], "texture_sizes": [64, 32]}
-
 
 @pytest.fixture(scope="module")
-def head():
-    return load_head_model()
+def checkpoint(tmp_path_factory: pytest.TempPathFactory):
+    from pipeline.testing.tiny_ganhead import write_tiny_checkpoint
+
+    return write_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.safetensors")
 
 
-@pytest.fixture(scope="module")
-def model(head):
-    """The small preset, untrained, with a random bases head so that E and P are not zero."""
-    net = load_model(None, "small", head)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(1)
-        torch.nn.init.normal_(net.bases_net.head.weight, std=0.05)
-    return net
-
-
-def _codes(model, name: str = "tiny", seed: int = 0) -> AvatarCodes:
-    p = model.preset
-    rng = np.random.default_rng(seed)
-    return AvatarCodes(
-        name,
-        rng.normal(size=p.dim_shape).astype(np.float32),
-        rng.normal(size=p.dim_detail).astype(np.float32),
-        rng.normal(size=p.dim_color).astype(np.float32),
-        rng.normal(size=100) * 0.5,
-        path=None,  # type: ignore[arg-type]
-        info={"seed": seed},
-    )
-
-
-@pytest.fixture(scope="module")
-def built(model, head, tmp_path_factory):
-    out = tmp_path_factory.mktemp("tiny")
-    codes = _codes(model)
-    asset = build_avatar(model, codes, build_settings(48, mise_start=16, **TINY), out, head_model=head)
-    return asset, codes, out
-
-
-def test_tiny_build_exports_and_validates(built):
-    asset, _, out = built
-    assert [lod.name for lod in asset.lods] == ["lod0", "lod1"]
-    for lod, budget in zip(asset.lods, TINY["lod_faces"], strict=True):
-        assert abs(lod.n_faces - budget) <= 0.05 * budget
-        assert lod.uvs.min() >= 0.0 and lod.uvs.max() <= 1.0
-        np.testing.assert_allclose(lod.joint_weights.sum(axis=1), 1.0, atol=1e-5)
-        assert {s.group for s in lod.blendshapes} == {"expression", "pose", "arkit"}
-        assert len(lod.blendshapes) == 50 + 36 + 52
-        assert set(lod.textures) == {"albedo", "normal"}
-    meta = asset.metadata
-    assert meta["source"] == "sample" and meta["seed"] == 0 and len(meta["betas"]) == 100
-    assert meta["build"]["evaluations"] < meta["build"]["dense_evaluations"]
-    usd = export_usd(asset, out / "tiny.usdc")
-    glb = export_glb(asset, out / "tiny.glb")
-    report = validate_paths([usd, glb])
-    errors = [i.one_line() for i in report.issues if i.severity.name == "ERROR"]
-    assert errors == []
-
-
-def test_blendshape_offsets_equal_the_learned_bases_in_metres(built, model):
-    asset, codes, _ = built
-    lod = asset.lods[1]
-    fields = ganhead_fields(model, codes.z_shape, codes.z_detail, codes.z_color, codes.betas)
-    canonical = skin_lod(lod, asset.skeleton, canonical_pose())  # the LOD's canonical vertices, metres
-    _, e, p = fields.bases(np.asarray(fields.frame.to_model(canonical), np.float32))
-    scale = fields.frame.scale
-    assert np.abs(e).max() > 1e-3  # the test is not trivial
-    for k in (0, 7, 49):
-        np.testing.assert_allclose(lod.blendshape(f"exp_{k:02d}").dense(lod.n_points), e[:, :, k] / scale, atol=2e-6)
-    for i in (0, 9, 35):
-        np.testing.assert_allclose(lod.blendshape(f"pose_{i:02d}").dense(lod.n_points), p[:, i, :] / scale, atol=2e-6)
-
-
-def test_cli_builds_from_a_codes_folder(model, tmp_path):
-    codes = _codes(model, "avatar_a", seed=4)
+def test_cli_builds_a_codes_folder_through_the_stage_graph(checkpoint, tmp_path):
+    rng = np.random.default_rng(4)
+    tables = {name: load_file(str(checkpoint))[f"model/{name}.weight"] for name in ("z_shape", "z_detail", "z_color")}
     folder = tmp_path / "codes" / "avatar_a"
     folder.mkdir(parents=True)
-    np.savez(
-        folder / "avatar_a_codes.npz",
-        z_shape=codes.z_shape, z_detail=codes.z_detail, z_color=codes.z_color, betas=codes.betas,
-    )  # fmt: skip
+    betas = rng.normal(size=100) * 0.5
+    np.savez(folder / "avatar_a_codes.npz", **{k: v[1] for k, v in tables.items()}, betas=betas, seed=np.int64(5))
+    bad = tmp_path / "codes" / "avatar_b"
+    bad.mkdir()
+    np.savez(bad / "avatar_b_codes.npz", z_shape=np.ones(3), z_detail=np.ones(2), z_color=np.ones(2))
     out = tmp_path / "out"
-    args = ["--from", str(tmp_path / "codes"), "--out", str(out), "--untrained-preset", "small", "--resolution", "32"]
-    args += ["--lod-faces", "800,200", "--texture-sizes", "64,32"]
-    build_cli.app(args=args, standalone_mode=False)
+    args = ["--from", str(tmp_path / "codes"), "--out", str(out), "--checkpoint", str(checkpoint), "--resolution", "32"]
+    args += ["--lod-faces", "800,200", "--texture-sizes", "64,32", "--workers", "1"]
+    with pytest.raises(Exception) as failed:  # one avatar fails: exit 1 after the other is delivered
+        build_cli.app(args=args, standalone_mode=False)
+    assert "1 of 2 avatars failed" in str(failed.value)
+    manifest = json.loads((out / "manifest.json").read_text())
+    good, broken = manifest["avatars"]
+    assert good["id"] == "avatar_a" and good["status"] == "ok" and good["source"] == "codes"
+    assert broken["id"] == "avatar_b" and broken["failed_stage"] == "read_codes"
+    assert "z_shape: expected" in broken["error"] and "for this checkpoint" in broken["error"]
     usd, glb = out / "avatar_a" / "avatar_a.usdc", out / "avatar_a" / "avatar_a.glb"
     assert usd.is_file() and glb.is_file()
-    assert (out / "avatar_a" / "textures" / "lod1_normal.png").is_file()
-    report = validate_paths([usd, glb])
-    errors = [i.one_line() for i in report.issues if i.severity.name == "ERROR"]
-    # the npz carries no seed: provenance is the one thing the validator may miss
-    assert all("MissingMetadata" in e for e in errors)
+    assert good["validation"]["passed"] is True and validate_paths([usd, glb]).passed
+    asset = load_asset(out / good["artifacts"]["asset"]["path"])
+    assert asset.metadata["seed"] == 5 and asset.metadata["source"] == "codes"  # the file's provenance
 
 
 def test_cli_without_a_checkpoint_fails_with_one_line_naming_it(tmp_path):
     missing = tmp_path / "nope.safetensors"
+    write_codes(tmp_path / "c" / "a_codes.safetensors", _Codes(), {})
     with pytest.raises(UserError) as err:
-        build_cli.app(args=["--from", str(tmp_path), "--out", str(tmp_path / "o"), "--checkpoint", str(missing)],
-                      standalone_mode=False)  # fmt: skip
+        build_cli.app(
+            args=["--from", str(tmp_path / "c"), "--out", str(tmp_path / "o"), "--checkpoint", str(missing)],
+            standalone_mode=False,
+        )
     assert str(missing) in err.value.message and "\n" not in err.value.message
 
 
-def test_codes_files_are_read_and_checked(tmp_path):
-    from safetensors.numpy import save_file
+class _Codes:
+    z_shape = np.ones(4, np.float32)
+    z_detail = np.ones(2, np.float32)
+    z_color = np.ones(3, np.float32)
 
-    path = tmp_path / "s1_codes.safetensors"
-    arrays = {"z_shape": np.ones(4, np.float32), "z_detail": np.ones(2, np.float32), "z_color": np.ones(3, np.float32)}
-    save_file(arrays, str(path), metadata={"ganhead": '{"seed": 7, "index": 1}'})
+
+def test_codes_files_are_written_read_and_checked(tmp_path):
+    path = write_codes(tmp_path / "s1_codes.safetensors", _Codes(), {"seed": 7, "index": 1}, {"betas": np.ones(10)})
     codes = read_codes(path)
     assert codes.avatar_id == "s1" and codes.info["seed"] == 7 and codes.betas.shape == (100,)
+    assert codes.betas[:10].tolist() == [1.0] * 10 and not codes.betas[10:].any()
+    np.testing.assert_array_equal(codes.z_color, _Codes.z_color)
     bad = tmp_path / "b_codes.npz"
     np.savez(bad, z_shape=np.ones(4), z_detail=np.ones(2))
     with pytest.raises(UserError, match="z_color: missing"):
         read_codes(bad)
+    with pytest.raises(UserError, match=r"source.codes\[0\]: .*no such file"):
+        from pipeline.stages.codes_file import find_codes_files
 
-
-def test_bench_runs_at_a_small_resolution():
-    result = bench_build(resolution=48, dense=True, build=False, start=16, samples=20_000, lattice=49)
-    assert 0 < result["mise_ratio"] < 1 and result["chamfer_fraction_of_head"] < 0.01
+        find_codes_files([tmp_path / "nothing"])

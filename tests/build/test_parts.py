@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from pipeline.asset import AVATAR_PARTS
-from pipeline.build.avatar import lod_bases, rigid_joints
 from pipeline.build.fields import AvatarFields, Eyeball, ganhead_fields
 from pipeline.build.parts import bust_extraction, compose_parts, eyeball_mesh
 from pipeline.geometry.extract import extract_surface, is_watertight
@@ -17,6 +16,7 @@ from pipeline.geometry.lod import LodLevel
 from pipeline.model.deformer import ModelFrame
 from pipeline.model.ganhead import GANHead
 from pipeline.model.head_model import load_head_model
+from pipeline.stages._rigging import lod_bases, rigid_joints
 
 
 @pytest.fixture(scope="module")

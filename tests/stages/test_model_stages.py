@@ -68,33 +68,66 @@ def test_sampled_codes_depend_on_seed_and_index_and_shrink_with_truncation(tiny_
     np.testing.assert_array_equal(mean["z_shape"], trained.code_stats.mean["z_shape"].numpy())
 
 
-def test_stages_build_exactly_what_build_avatar_builds(tiny_sample: Config, stage_out: Path, tmp_path: Path):
-    from pipeline.build.avatar import build_avatar, build_settings
+def _run_upto_rig(config: Config, out: Path) -> dict:
+    graph, settings = plan(config, REGISTRY, "tiny")
+    upto = tuple(s for s in graph.stages if s.name not in ("export", "validate", "preview"))
+    result = run_avatar(AvatarJob(avatar_specs(config, registry=REGISTRY)[0], upto, settings, out, model_files(config)))
+    assert result["status"] == "ok", result["error"]
+    return result
+
+
+def test_codes_mode_builds_the_avatar_that_sample_mode_builds(tiny_sample: Config, stage_out: Path, tmp_path: Path):
+    """`ganhead build` on `ganhead sample`'s codes file runs the same stages and makes the same avatar."""
+    from pipeline.build.codes import write_codes
     from pipeline.stages._artifacts import load_codes
 
-    graph, settings = plan(tiny_sample, REGISTRY, "tiny")
-    upto = tuple(s for s in graph.stages if s.name in ("sample", "extract", "lod", "unwrap", "bake", "rig"))
-    model = model_files(tiny_sample)
-    result = run_avatar(AvatarJob(avatar_specs(tiny_sample)[0], upto, settings, stage_out, model))
-    assert result["status"] == "ok", result["error"]
-    asset = load_asset(stage_out / result["artifacts"]["asset"]["path"])
-    codes, _ = load_codes(Artifact("codes", "", stage_out / result["artifacts"]["codes"]["path"]), asset.asset_id)
-    trained = model.resources()["ganhead"]()
-    head = model.resources()["head_model"]()
-    ext, cfg = tiny_sample.extract, tiny_sample
-    build = build_settings(ext.resolution, cfg.lod.faces, cfg.bake.texture_sizes, mise_start=ext.mise_start)
-    reference = build_avatar(trained.model, codes, build, tmp_path, head_model=head)
-    assert asset.content_hash() == reference.content_hash()
-    for mine, theirs in zip(asset.lods, reference.lods, strict=True):
-        np.testing.assert_array_equal(mine.normals, theirs.normals)
+    sampled = _run_upto_rig(tiny_sample, stage_out)
+    asset = load_asset(stage_out / sampled["artifacts"]["asset"]["path"])
+    codes, _ = load_codes(Artifact("codes", "", stage_out / sampled["artifacts"]["codes"]["path"]), asset.asset_id)
+    file = write_codes(tmp_path / "a1" / "a1_codes.safetensors", codes, {"seed": 3}, {"betas": codes.betas})
+    config = tiny_sample.model_copy(
+        update={"source": tiny_sample.source.model_copy(update={"mode": "codes", "codes": [tmp_path]})}
+    )
+    spec = avatar_specs(config, registry=REGISTRY)[0]
+    assert spec.id == "a1" and spec.scan == str(file)
+    built = _run_upto_rig(config, tmp_path / "out")
+    other = load_asset(tmp_path / "out" / built["artifacts"]["asset"]["path"])
+    assert other.metadata["source"] == "codes" and other.metadata["latent_hash"] == asset.metadata["latent_hash"]
+    for mine, theirs in zip(asset.lods, other.lods, strict=True):
+        for name in ("points", "faces", "uvs", "normals", "joint_indices", "joint_weights"):
+            np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name))
+        assert [s.name for s in mine.blendshapes] == [s.name for s in theirs.blendshapes]
         for role in ("albedo", "normal"):
             assert Path(mine.textures[role]).read_bytes() == Path(theirs.textures[role]).read_bytes()
-    build_facts = {k: v for k, v in reference.metadata["build"].items() if not k.endswith("seconds")}
-    build_facts["lods"] = [{k: v for k, v in lod.items() if not k.endswith("seconds")} for lod in build_facts["lods"]]
-    assert asset.metadata["build"] == build_facts  # the same facts, without the timings
+    assert asset.metadata["build"] == other.metadata["build"]
     for name in ("surface", "lods", "uvs"):  # artifacts between stages are plain arrays + JSON, no pickle
-        folder = stage_out / result["artifacts"][name]["path"]
+        folder = stage_out / sampled["artifacts"][name]["path"]
         assert sorted(p.suffix for p in folder.iterdir()) == [".bin", ".json"]
+
+
+def test_blendshape_offsets_equal_the_learned_bases_in_metres(tiny_sample: Config, stage_out: Path):
+    from pipeline.build.fields import ganhead_fields
+    from pipeline.geometry.rig import canonical_pose
+    from pipeline.geometry.skinning import skin_lod
+    from pipeline.stages._artifacts import load_codes
+
+    sampled = _run_upto_rig(tiny_sample, stage_out)
+    asset = load_asset(stage_out / sampled["artifacts"]["asset"]["path"])
+    codes, _ = load_codes(Artifact("codes", "", stage_out / sampled["artifacts"]["codes"]["path"]), asset.asset_id)
+    model = model_files(tiny_sample).resources()["ganhead"]().model
+    fields = ganhead_fields(model, codes.z_shape, codes.z_detail, codes.z_color, codes.betas)
+    lod = asset.lods[1]
+    skin = np.unique(lod.faces[lod.face_parts["skin"]]) if lod.face_parts else np.arange(lod.n_points)
+    canonical = skin_lod(lod, asset.skeleton, canonical_pose())  # the LOD's canonical vertices, metres
+    _, e, p = fields.bases(np.asarray(fields.frame.to_model(canonical), np.float32))
+    scale = fields.frame.scale
+    assert np.abs(e[skin]).max() > 1e-3  # the test is not trivial
+    for k in (0, 7, 49):
+        dense = lod.blendshape(f"exp_{k:02d}").dense(lod.n_points)
+        np.testing.assert_allclose(dense[skin], e[skin, :, k] / scale, atol=2e-6)
+    for i in (0, 9, 35):
+        dense = lod.blendshape(f"pose_{i:02d}").dense(lod.n_points)
+        np.testing.assert_allclose(dense[skin], p[skin, i, :] / scale, atol=2e-6)
 
 
 def test_find_scans_lists_mesh_files_scan_folders_and_datasets(tiny_scans: Path, tmp_path: Path):

@@ -1,0 +1,102 @@
+"""The rig steps shared by the ``bake`` and ``rig`` stages: C(D(x, β)) at LOD vertices, eyes rigid by part.
+
+The ``bake`` stage needs a LOD's bind points (the normal map is relative to the asset's own
+normals); the ``rig`` stage needs the whole rig. Both evaluate C through `lod_bases`, so the bind
+points agree bit for bit. Frames: LOD vertices in the model frame in, the asset frame (metres,
+Y up, face +Z) out.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pipeline.asset import RigMaps, Skeleton
+from pipeline.build.fields import AvatarFields
+from pipeline.geometry.lod import LodLevel
+from pipeline.geometry.rig import LearnedBases, LodRig, bind_points, evaluate_bases, rig_lod, skeleton_from_joints
+
+
+def rig_maps_of(head_model: Any) -> RigMaps | None:
+    """The head model's ARKit maps as `RigMaps`, or None when it has none."""
+    if head_model is None or head_model.arkit_to_expression is None or head_model.arkit_to_pose is None:
+        return None
+    if not head_model.arkit_names:
+        return None
+    return RigMaps(
+        tuple(head_model.arkit_names),
+        np.asarray(head_model.arkit_to_expression, dtype=np.float32),
+        np.asarray(head_model.arkit_to_pose, dtype=np.float32),
+    )
+
+
+EYE_JOINTS = {"left_eye": 3, "right_eye": 4}
+
+
+def rigid_joints(level: LodLevel) -> np.ndarray:
+    """(V,) int64 eye joint of each eyeball vertex of a LOD (by its part), -1 elsewhere."""
+    out = np.full(level.n_points, -1, np.int64)
+    for part, faces in level.part_faces().items():
+        if part in EYE_JOINTS:
+            out[np.unique(level.faces[faces])] = EYE_JOINTS[part]
+    return out
+
+
+def lod_bases(
+    fields: AvatarFields, points: np.ndarray, chunk: int, rigid: np.ndarray | None = None
+) -> tuple[np.ndarray, LearnedBases]:
+    """C(D(x, β)) at a LOD's vertices.
+
+    Args:
+        fields: the avatar's fields.
+        points: (V, 3) float LOD vertices, model frame.
+        chunk: points per network call.
+
+    Returns:
+        (V, 3) float64 the vertices in metres (asset frame) and the bases there (metres).
+    """
+    frame = fields.frame
+    bases = evaluate_bases(fields.bases, points, frame.scale, chunk)
+    if rigid is not None and (rigid >= 0).any():  # eyeballs: weight 1 on their eye joint, no shapes
+        sel = np.nonzero(rigid >= 0)[0]
+        bases.weights[sel] = 0.0
+        bases.weights[sel, rigid[sel]] = 1.0
+        bases.expression[sel] = 0.0
+        bases.pose[sel] = 0.0
+    return np.asarray(frame.to_metres(np.asarray(points, dtype=np.float64)), dtype=np.float64), bases
+
+
+def lod_bind_points(
+    fields: AvatarFields, points: np.ndarray, chunk: int, rigid: np.ndarray | None = None
+) -> np.ndarray:
+    """(V, 3) float32 a LOD's bind points in metres: exactly `LodRig.points` of `rig_lods`."""
+    canonical_m, bases = lod_bases(fields, points, chunk, rigid)
+    return bind_points(canonical_m, bases).astype(np.float32)
+
+
+def rig_lods(
+    fields: AvatarFields,
+    lod_points: list[np.ndarray],
+    chunk: int,
+    rig_maps: RigMaps | None,
+    rigid: list[np.ndarray] | None = None,
+) -> tuple[Skeleton, list[LodRig]]:
+    """Step 4: the skeleton at J(β) and, per LOD, skin weights, bind points and blendshapes.
+
+    Args:
+        fields: the avatar's fields (bases, rest joints).
+        lod_points: (V_k, 3) float vertices of each LOD, model frame.
+        chunk: points per network call.
+        rig_maps: ARKit maps (None: no ARKit shapes).
+        rigid: per LOD, `rigid_joints` (eyeball vertices on their eye joint), or None.
+
+    Returns:
+        The `Skeleton` and one `LodRig` per LOD (asset frame, metres).
+    """
+    skeleton = skeleton_from_joints(fields.joints)
+    rigs = []
+    for k, points in enumerate(lod_points):
+        canonical_m, bases = lod_bases(fields, points, chunk, None if rigid is None else rigid[k])
+        rigs.append(rig_lod(canonical_m, bases, skeleton, rig_maps))
+    return skeleton, rigs
