@@ -10,8 +10,10 @@ file is read only with ``torch.load(weights_only=True)`` and must hold
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -243,6 +245,39 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     return ckpt
 
 
+BUILD_SLACK_BYTES = 2 << 30  # what building a model may allocate beyond 4x the weights it will load
+
+
+@contextlib.contextmanager
+def _address_space_limit(extra: int) -> Iterator[None]:
+    """Cap this process's address space at its current size plus ``extra`` bytes while the block runs.
+
+    The model a checkpoint's metadata describes is built before its weights are loaded; the cap
+    turns metadata that asks for huge tensors into a MemoryError instead of swapping or the OOM
+    killer. Only the soft limit changes, and it is restored afterwards. No-op where /proc or
+    ``resource`` is missing.
+    """
+    try:
+        import resource
+
+        with open("/proc/self/status", encoding="ascii") as fh:
+            size = next(int(line.split()[1]) * 1024 for line in fh if line.startswith("VmSize:"))
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, StopIteration, ValueError):
+        yield
+        return
+    limit = size + extra
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    if soft != resource.RLIM_INFINITY:
+        limit = min(limit, soft)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
 def model_from_checkpoint(ckpt: Checkpoint, head_model: HeadModel | None = None) -> GANHead:
     """Build the `GANHead` of a checkpoint (CPU, eval mode, weights loaded strictly).
 
@@ -263,13 +298,58 @@ def model_from_checkpoint(ckpt: Checkpoint, head_model: HeadModel | None = None)
             f"({model.source or 'in memory'}) is {digest[:12]}…; pass the same head model (--flame-model or "
             "$FLAME_MODEL_PATH)"
         )
-    net = GANHead(ckpt.preset, ckpt.n_codes, model, ckpt.frame)
+    stored = sum(t.numel() * t.element_size() for t in ckpt.model_state.values())
+    budget = 4 * stored + BUILD_SLACK_BYTES
+    try:
+        with _address_space_limit(budget):
+            net = GANHead(ckpt.preset, ckpt.n_codes, model, ckpt.frame)
+    except (MemoryError, RuntimeError) as err:
+        if not isinstance(err, MemoryError) and "alloc" not in str(err).lower():
+            raise
+        raise UserError(
+            f"{where}: its metadata (preset, n_codes) asks for far larger tensors than the {stored / 2**20:.0f} MiB "
+            "of weights the file holds; not built"
+        ) from err
     try:
         net.load_state_dict(ckpt.model_state, strict=True)
     except RuntimeError as err:
         first = str(err).splitlines()[0]
         raise UserError(f"{where}: weights do not fit preset {ckpt.preset.name!r} ({first})") from err
     return net.eval()
+
+
+@dataclass(frozen=True)
+class TrainedModel:
+    """A loaded GANHead checkpoint: its model and the facts sampling, fitting and reports need.
+
+    Attributes:
+        model: the `GANHead` (CPU, eval mode).
+        code_stats: statistics and rows of its trained codes (`pipeline.model.sampling`).
+        path: the checkpoint file.
+        sha256: its sha256 when the caller hashed it (the runner does), else "".
+        step: training steps recorded in it.
+        stage: training stage recorded in it.
+        scan_ids: the training scan of each code row.
+    """
+
+    model: GANHead
+    code_stats: CodeStatistics
+    path: Path
+    sha256: str = ""
+    step: int = 0
+    stage: int = 0
+    scan_ids: tuple[str, ...] = ()
+
+
+def load_trained(path: str | Path, head_model: HeadModel | None = None, sha256: str = "") -> TrainedModel:
+    """Read a checkpoint and build its model for ``head_model`` (`load_checkpoint`, `model_from_checkpoint`).
+
+    Raises:
+        UserError: unreadable checkpoint, or a head model other than the one it was trained with.
+    """
+    ckpt = load_checkpoint(path)
+    model = model_from_checkpoint(ckpt, head_model)
+    return TrainedModel(model, ckpt.code_stats, Path(path), sha256, ckpt.step, ckpt.stage, tuple(ckpt.scan_ids))
 
 
 def resolve_checkpoint(path: str | Path | None) -> Path:
