@@ -23,6 +23,7 @@ BENCHES: dict[str, str] = {
     "flame": "pipeline.bench:bench_flame",
     "render": "pipeline.render.bench:bench_render",
     "model": "pipeline.model.bench_model:bench_model",
+    "network": "pipeline.build.bench_fields:bench_network",
     "synth": "pipeline.data.synth:bench_synth",
     "fit_flame": "pipeline.data.fit_flame:bench_fit_flame",
     "prepare": "pipeline.data.prepare:bench_prepare",

@@ -198,6 +198,10 @@ class GanheadFields:
 
         return self._chunks(points, run)[0].astype(np.int32)
 
+    def flops_per_point(self, query: str = "occupancy") -> int:
+        """Matrix-product FLOPs per point of the ``occupancy`` or ``surface`` query (`ganhead bench`)."""
+        return self._net().flops_per_point(query)
+
     def _net(self) -> _FoldedNets:
         if self._folded is None:
             self._folded = _FoldedNets(self.model, self.volume, self.z_detail, self.z_color, self.thetas, self.beta_t)
@@ -304,6 +308,15 @@ class _FoldedNets:
         if model.part_net is not None:
             first, _, last = model.part_net
             self.part_layers = (FoldedLinear(first), FoldedLinear(last))
+
+    def flops_per_point(self, query: str) -> int:
+        """Matrix-product FLOPs per point of ``occupancy`` (D + G) or ``surface`` (D + G + N + T, parts)."""
+        total = self.deshape.flops_per_point + self.occ.flops_per_point
+        if query == "surface":
+            total += self.nrm.flops_per_point + self.rgb.flops_per_point
+            if self.uv_colour and self.part_layers is not None:
+                total += sum(layer.flops_per_point for layer in self.part_layers)
+        return total
 
     def neutral(self, x_c: torch.Tensor) -> torch.Tensor:
         """D: (n, 3) canonical-with-β points → (n, 3) neutral points."""

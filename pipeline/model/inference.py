@@ -98,6 +98,16 @@ class FoldedMLP:
             else:
                 self.layers.append((w.t().contiguous(), b.contiguous(), None))
 
+    @property
+    def flops_per_point(self) -> int:
+        """Multiply-adds × 2 of the matrix products per point (what a matmul-bound rate is measured in)."""
+        mats = [self.w0, *self.point_conds]
+        for w, _, w_pe in self.layers:
+            mats.append(w)
+            if w_pe is not None:
+                mats.append(w_pe)
+        return 2 * sum(int(m.numel()) for m in mats)
+
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3) points → (N, PE_dim) encoding in this module's column order."""
         if self.freqs is None:
@@ -139,6 +149,11 @@ class FoldedLinear:
     def __init__(self, layer: torch.nn.Module) -> None:
         self.w = layer.weight.detach().clone().t().contiguous()
         self.b = layer.bias.detach().clone().contiguous()
+
+    @property
+    def flops_per_point(self) -> int:
+        """2 × the weight's size."""
+        return 2 * int(self.w.numel())
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return torch.addmm(self.b, x, self.w)
