@@ -241,6 +241,9 @@ def parse_glb(data: bytes) -> Glb:
             if not isinstance(item, dict):
                 raise GlbError("BadJson", f"{key}[{i}] is {type(item).__name__}, expected an object")
     _check_numbers(doc)
+    check_shapes(doc)
+    if not isinstance(doc["asset"].get("extras", {}), dict):
+        doc["asset"]["extras"] = {}  # any JSON value is valid glTF there; the rules read only objects
     binary = b""
     if len(chunks) > 1:
         if chunks[1][0] != CHUNK_BIN:
@@ -252,6 +255,71 @@ def parse_glb(data: bytes) -> Glb:
         if declared > len(binary):
             raise GlbError("BadChunk", f"buffer 0 declares {declared} bytes, the BIN chunk has {len(binary)}")
     return Glb(doc, binary)
+
+
+_INT, _STR, _OBJ, _LIST, _NUM = "integer", "string", "object", "array", "number"
+# the fields ganhead's GLB rules read, with their glTF 2.0 types ("ints": an array of integers)
+_FIELDS: dict[str, dict[str, str]] = {
+    "accessors": {"bufferView": _INT, "byteOffset": _INT, "componentType": _INT, "count": _INT, "type": _STR,
+                  "sparse": _OBJ, "min": _LIST, "max": _LIST},
+    "bufferViews": {"buffer": _INT, "byteOffset": _INT, "byteLength": _INT, "byteStride": _INT},
+    "buffers": {"byteLength": _INT, "uri": _STR},
+    "meshes": {"primitives": _LIST, "weights": _LIST},
+    "nodes": {"mesh": _INT, "skin": _INT, "children": "ints", "name": _STR},
+    "skins": {"joints": "ints", "inverseBindMatrices": _INT, "skeleton": _INT},
+    "animations": {"channels": _LIST, "samplers": _LIST},
+}  # fmt: skip
+_NESTED: dict[tuple[str, str], dict[str, str]] = {
+    ("meshes", "primitives"): {"attributes": _OBJ, "indices": _INT, "targets": _LIST, "material": _INT, "mode": _INT},
+    ("animations", "channels"): {"sampler": _INT, "target": _OBJ},
+    ("animations", "samplers"): {"input": _INT, "output": _INT, "interpolation": _STR},
+}  # fmt: skip
+
+
+def _is(value: object, kind: str) -> bool:
+    if kind == _INT:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind == _NUM:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "ints":
+        return isinstance(value, list) and all(_is(v, _INT) for v in value)
+    return isinstance(value, {_STR: str, _OBJ: dict, _LIST: list}[kind])
+
+
+def _check_fields(where: str, obj: dict, fields: dict[str, str]) -> None:
+    for key, kind in fields.items():
+        if key in obj and not _is(obj[key], kind):
+            raise GlbError("BadJson", f"{where}.{key} is {type(obj[key]).__name__}, expected {kind}")
+
+
+def check_shapes(doc: dict) -> None:
+    """Raise ``GlbError('BadJson')`` when a field the rules read has the wrong JSON type."""
+    for key, fields in _FIELDS.items():
+        for i, item in enumerate(doc.get(key, [])):
+            where = f"{key}[{i}]"
+            _check_fields(where, item, fields)
+            for (outer, inner), nested in _NESTED.items():
+                if outer != key:
+                    continue
+                for j, sub in enumerate(item.get(inner, [])):
+                    if not isinstance(sub, dict):
+                        raise GlbError("BadJson", f"{where}.{inner}[{j}] is {type(sub).__name__}, expected object")
+                    _check_fields(f"{where}.{inner}[{j}]", sub, nested)
+                    for name, maps in (("attributes", sub.get("attributes")), ("targets", sub.get("targets"))):
+                        for m in maps if isinstance(maps, list) else [maps] if maps is not None else []:
+                            if not isinstance(m, dict) or not all(_is(v, _INT) for v in m.values()):
+                                raise GlbError(
+                                    "BadJson", f"{where}.{inner}[{j}].{name} must map names to accessor indices"
+                                )
+            if key == "accessors" and "sparse" in item:
+                sparse = item["sparse"]
+                _check_fields(f"{where}.sparse", sparse, {"count": _INT, "indices": _OBJ, "values": _OBJ})
+                for part in ("indices", "values"):
+                    if isinstance(sparse.get(part), dict):
+                        fields_ = {"bufferView": _INT, "byteOffset": _INT, "componentType": _INT}
+                        _check_fields(f"{where}.sparse.{part}", sparse[part], fields_)
+            if key == "meshes" and "weights" in item and not all(_is(w, _NUM) for w in item["weights"]):
+                raise GlbError("BadJson", f"{where}.weights must be numbers")
 
 
 def _no_constant(name: str) -> float:

@@ -232,7 +232,8 @@ def check_glb_morph_targets(glb: GlbAsset) -> list[Issue]:
             issues.append(
                 glb.issue(GLB_MORPHS, "TargetCountMismatch", where, f"primitives have {sorted(counts)} targets")
             )
-        names = (mesh.get("extras") or {}).get("targetNames")
+        extras = mesh.get("extras")
+        names = extras.get("targetNames") if isinstance(extras, dict) else None
         if not isinstance(names, list):
             issues.append(glb.issue(GLB_MORPHS, "MissingTargetNames", where, "mesh.extras.targetNames is missing"))
             continue
@@ -275,6 +276,8 @@ def check_glb_split_weights(glb: GlbAsset) -> list[Issue]:
     if glb.glb is None:
         return []
     extras = (glb.glb.json.get("asset", {}).get("extras") or {}).get("ganhead") or {}
+    if not isinstance(extras, dict):
+        return []
     if extras.get("blendshapeWeightMode") != "split":
         return []
     issues: list[Issue] = []
