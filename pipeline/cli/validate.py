@@ -104,6 +104,11 @@ def validate(
     memory_limit: int = typer.Option(
         DEFAULT_MEMORY_MB, "--memory-limit", help="MiB of memory one asset's check may use.", min=64
     ),
+    search_path: list[Path] = typer.Option(
+        [],
+        "--search-path",
+        help="A folder besides each asset's own that its textures and layers may come from (repeatable).",
+    ),
 ) -> None:
     from pipeline.validation.isolation import ValidationLimits
     from pipeline.validation.report import write_json, write_junit
@@ -114,7 +119,10 @@ def validate(
         if out is not None and not out.parent.is_dir():
             raise UserError(f"{flag} {out}: folder {out.parent} does not exist")
     limits = ValidationLimits(seconds=timeout, memory_mb=memory_limit)
-    report = validate_paths(paths, suite=suite, budgets=budgets, limits=limits)
+    for folder in search_path:
+        if not folder.is_dir():
+            raise UserError(f"--search-path {folder}: not a folder")
+    report = validate_paths(paths, suite=suite, budgets=budgets, limits=limits, search_paths=search_path)
     if junit is not None:
         write_junit(report, junit)
     if json_out is not None:
