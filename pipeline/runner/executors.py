@@ -11,7 +11,10 @@ small result dicts travel back (files go straight to the shared ``OUT/.cache``).
   guard (``spawn`` re-imports the main script).
 - `RayExecutor` (extra ``ray``): one Ray task per avatar. Without an address it starts a Ray
   instance on this machine; with one (``ray://host:10001``, ``auto``) ``OUT`` must be a folder
-  every node sees at the same path.
+  every node sees at the same path. An avatar whose worker process or node died is submitted
+  again (at most `RAY_ATTEMPTS` tries; a dead node gets no new tasks, so the retry runs on
+  another one). The cache makes a retry idempotent: stages that finished before the loss are
+  reused. Each lost try is recorded in the result's ``attempts``.
 """
 
 from __future__ import annotations
@@ -35,6 +38,10 @@ SINGLE_THREAD_ENV = {
     "MKL_NUM_THREADS": "1",
 }
 RAY_EXTRA = "ray"
+RAY_ATTEMPTS = 3  # tries per avatar when its worker or node dies
+# Ray errors that mean the task's process or node went away (not that the avatar's code failed)
+_LOST = ("NodeDiedError", "WorkerCrashedError", "ObjectLostError", "OwnerDiedError", "LocalRayletDiedError",
+         "ObjectReconstructionFailedError")  # fmt: skip
 
 
 class Executor(Protocol):
@@ -211,26 +218,42 @@ class RayExecutor:
         ray = self.ray
         started = self._start()
         task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
-        todo = list(reversed(jobs))
-        in_flight: dict[Any, AvatarJob] = {}
+        todo: list[tuple[AvatarJob, list[str]]] = [(job, []) for job in reversed(jobs)]
+        in_flight: dict[Any, tuple[AvatarJob, list[str]]] = {}
         try:
             while todo or in_flight:
                 while todo and len(in_flight) < self.workers:
-                    job = todo.pop()
-                    in_flight[task.remote(job)] = job
+                    job, attempts = todo.pop()
+                    in_flight[task.remote(job)] = (job, attempts)
                 done, _ = ray.wait(list(in_flight), num_returns=1)
                 for ref in done:
-                    job = in_flight.pop(ref)
+                    job, attempts = in_flight.pop(ref)
                     try:
-                        yield ray.get(ref)
+                        result = ray.get(ref)
                     except Exception as err:  # noqa: BLE001 - a lost worker or node fails one avatar
-                        yield crashed(job, f"ray task failed: {describe_error(err)}")
+                        line = describe_error(err)
+                        if lost(err) and len(attempts) + 1 < RAY_ATTEMPTS:
+                            attempts = [*attempts, f"try {len(attempts) + 1} lost: {line}"]
+                            todo.append((job, attempts))  # to the front: the dead node gets nothing new
+                            continue
+                        result = crashed(job, f"ray task failed: {line}")
+                    result["attempts"] = attempts
+                    yield result
         finally:
             for ref in in_flight:
                 with contextlib.suppress(Exception):
                     ray.cancel(ref, force=True)
             if started:
                 ray.shutdown()
+
+
+def lost(err: BaseException) -> bool:
+    """The Ray error says the task's worker process or node went away."""
+    names = {cls.__name__ for cls in type(err).__mro__}
+    cause = getattr(err, "cause", None)
+    if cause is not None:
+        names |= {cls.__name__ for cls in type(cause).__mro__}
+    return any(name in names for name in _LOST)
 
 
 def make_executor(kind: str, workers: int | None, address: str | None = None) -> LocalExecutor | RayExecutor:
