@@ -136,6 +136,19 @@ class RigMaps:
     arkit_to_expression: np.ndarray
     arkit_to_pose: np.ndarray
 
+    @classmethod
+    def of_head_model(cls, head_model: Any) -> RigMaps | None:
+        """A FLAME-layout head model's ARKit maps (``arkit_names``, ``arkit_to_*``), or None when it has none."""
+        if head_model is None or head_model.arkit_to_expression is None or head_model.arkit_to_pose is None:
+            return None
+        if not head_model.arkit_names:
+            return None
+        return cls(
+            tuple(head_model.arkit_names),
+            np.asarray(head_model.arkit_to_expression, dtype=np.float32),
+            np.asarray(head_model.arkit_to_pose, dtype=np.float32),
+        )
+
 
 @dataclass
 class AvatarAsset:

@@ -3,16 +3,19 @@
 - identity: β applied to the template (``v_template + shapedirs[..., :B] @ β``); joints from the
   regressor; the bind pose is the zero pose (mouth as modelled, ψ = 0);
 - lod0 is the full head mesh with the model's UVs (``vt``/``ft``, xatlas when absent); coarser
-  LODs come from ``fast_simplification.simplify(..., return_collapses=True)`` +
-  ``replay_simplification``: each LOD vertex takes the mean of the lod0 vertices collapsed into
-  it (skin weights, blendshape offsets, colours) and gets its own xatlas UV layout;
+  LODs come from the pipeline's one simplifier (`pipeline.geometry.lod.simplify_mesh`): each LOD
+  vertex takes the mean of the lod0 vertices collapsed into it (`collapse_average`: skin weights,
+  blendshape offsets, colours) and gets its own atlas (`pipeline.geometry.uv.unwrap`, packed for
+  its texture size, as every GANHead LOD);
 - skin weights reduced to 4 sorted, normalised influences;
 - blendshapes: ``exp_00..49`` = ``shapedirs[:, :, 300:350]``, ``pose_00..35`` = ``posedirs``, and,
   when the model has ARKit maps, the 52 ARKit units, each the deformation of ARKit weight 1
   (ψ part through the expression shapes plus the baked joint rotation of jaw/eye units, skinned
   with the asset's own 4-influence LBS), so an ARKit-only consumer sees the jaw open;
-- textures: a procedural albedo (skin tone, lip tint from the lip landmarks, eyes) baked into each
-  LOD's UV layout and a flat tangent-space normal map, 8-bit PNGs in ``texture_dir``.
+- textures: a procedural albedo (skin tone, lip tint from the lip landmarks, eyes) rasterised into
+  each LOD's UV layout (`pipeline.geometry.bake.bake_vertex_colors`) and a flat tangent-space
+  normal map, 8-bit PNGs in ``texture_dir``, LOD k at ``texture_sizes[k]`` (``bake.texture_sizes``,
+  the same rule as every other mode).
 
 Frame: metres, Y up, face towards +Z (the head model's frame is the asset frame).
 """
@@ -25,23 +28,22 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
 
-import fast_simplification
 import numpy as np
-import xatlas
-from scipy import ndimage, sparse
 
 from exporters.textures import write_image
 from pipeline.asset import JOINT_NAMES, AvatarAsset, LodMesh, RigMaps, Skeleton
 from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
 from pipeline.errors import UserError
 from pipeline.geometry.attributes import sparse_shape, top_influences, vertex_normals
+from pipeline.geometry.bake import FLAT_NORMAL, bake_vertex_colors
+from pipeline.geometry.lod import build_lods, collapse_average
 from pipeline.geometry.skinning import skin_lod
+from pipeline.geometry.uv import DEFAULT_PADDING, DEFAULT_TEXTURE_SIZES, unwrap
 
 EXPRESSION_COLUMNS = slice(300, 350)
 DEFAULT_LOD_FRACTIONS = (0.5, 0.25, 0.1)  # lod1..lod3 triangle budgets as fractions of lod0
 DEFAULT_SKIN_TONE = (0.90, 0.72, 0.60)
 LIP_TINT = np.array([0.62, 0.28, 0.30])
-FLAT_NORMAL = (0.5, 0.5, 1.0)
 
 
 class HeadModelLike(Protocol):
@@ -66,74 +68,6 @@ class HeadModelLike(Protocol):
 
 
 # ---------------------------------------------------------------------------------------- helpers
-
-
-def _collapse_matrix(mapping: np.ndarray, n_out: int) -> sparse.csr_matrix:
-    """(n_out, V0) row-stochastic matrix averaging the lod0 vertices collapsed into each LOD vertex."""
-    n_in = mapping.shape[0]
-    m = sparse.csr_matrix((np.ones(n_in), (mapping, np.arange(n_in))), shape=(n_out, n_in))
-    counts = np.asarray(m.sum(axis=1)).reshape(-1)
-    return sparse.diags(1.0 / np.maximum(counts, 1.0)) @ m
-
-
-def _atlas(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """xatlas UVs as an indexed faceVarying layout (keeps the mesh's own vertices)."""
-    vmap, indices, uvs = xatlas.parametrize(points.astype(np.float32), faces.astype(np.uint32))
-    uv_faces = np.asarray(indices, dtype=np.int32).reshape(-1, 3)
-    if not np.array_equal(np.asarray(vmap)[uv_faces], faces):
-        raise RuntimeError("xatlas changed the face order; cannot build an indexed UV layout")
-    return np.asarray(uvs, dtype=np.float32), uv_faces
-
-
-def bake_corner_colors(uvs: np.ndarray, uv_faces: np.ndarray, colors: np.ndarray, size: int) -> np.ndarray:
-    """Rasterise per-vertex colours into a UV texture, then pad charts by nearest texel.
-
-    Args:
-        uvs: (T, 2) float UVs in [0, 1], origin bottom-left.
-        uv_faces: (F, 3) int UV index per face corner.
-        colors: (F, 3, C) float colour per face corner.
-        size: texture width = height in pixels.
-
-    Returns:
-        (size, size, C) float32 image, row 0 at the top.
-    """
-    tri = np.asarray(uvs, dtype=np.float64)[uv_faces] * size
-    tri[..., 1] = size - tri[..., 1]  # image rows grow downwards
-    lo = np.clip(np.floor(tri.min(axis=1)).astype(np.int64), 0, size - 1)
-    hi = np.clip(np.ceil(tri.max(axis=1)).astype(np.int64), 0, size - 1)
-    widths = hi[:, 0] - lo[:, 0] + 1
-    counts = widths * (hi[:, 1] - lo[:, 1] + 1)
-    n_ch = colors.shape[2]
-    image = np.zeros((size, size, n_ch))
-    filled = np.zeros((size, size), dtype=bool)
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    chunk = 2_000_000
-    f0 = 0
-    while f0 < len(uv_faces):
-        f1 = int(np.searchsorted(starts, starts[f0] + chunk, side="right")) - 1
-        f1 = max(f1, f0 + 1)
-        ids = np.repeat(np.arange(f0, f1), counts[f0:f1])
-        local = np.arange(ids.shape[0]) - np.repeat(starts[f0:f1] - starts[f0], counts[f0:f1])
-        px = lo[ids, 0] + local % widths[ids]
-        py = lo[ids, 1] + local // widths[ids]
-        a, b, c = tri[ids, 0], tri[ids, 1], tri[ids, 2]
-        qx, qy = px + 0.5, py + 0.5
-        den = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
-        ok = np.abs(den) > 1e-12
-        den = np.where(ok, den, 1.0)
-        l0 = ((b[:, 1] - c[:, 1]) * (qx - c[:, 0]) + (c[:, 0] - b[:, 0]) * (qy - c[:, 1])) / den
-        l1 = ((c[:, 1] - a[:, 1]) * (qx - c[:, 0]) + (a[:, 0] - c[:, 0]) * (qy - c[:, 1])) / den
-        l2 = 1.0 - l0 - l1
-        inside = ok & (l0 >= -1e-6) & (l1 >= -1e-6) & (l2 >= -1e-6)
-        bary = np.stack([l0, l1, l2], axis=1)[inside]
-        col = np.einsum("nk,nkc->nc", bary, colors[ids[inside]])
-        image[py[inside], px[inside]] = col
-        filled[py[inside], px[inside]] = True
-        f0 = f1
-    if filled.any() and not filled.all():
-        _, (iy, ix) = ndimage.distance_transform_edt(~filled, return_indices=True)
-        image = image[iy, ix]
-    return image.astype(np.float32)
 
 
 def albedo_vertex_colors(
@@ -191,7 +125,7 @@ def _face_parts(model: HeadModelLike, faces: np.ndarray, vertex_parts: np.ndarra
 def _write_lod_textures(
     name: str, uvs: np.ndarray, uv_faces: np.ndarray, faces: np.ndarray, colors: np.ndarray, size: int, folder: Path
 ) -> dict[str, Path]:
-    albedo = bake_corner_colors(uvs, uv_faces, colors[faces], size)
+    albedo = bake_vertex_colors(uvs, uv_faces, faces, colors, size)
     normal = np.broadcast_to(np.asarray(FLAT_NORMAL, np.float32), (size, size, 3))
     return {
         "albedo": write_image(albedo, folder / f"{name}_albedo.png"),
@@ -231,8 +165,10 @@ def head_asset(
     betas_seed: int | None = None,
     n_betas: int = 100,
     lod_face_budgets: Sequence[int] | None = None,
-    texture_size: int = 512,
+    texture_sizes: Sequence[int] = DEFAULT_TEXTURE_SIZES,
     skin_tone: Sequence[float] = DEFAULT_SKIN_TONE,
+    padding: int = DEFAULT_PADDING,
+    texture_size: int | None = None,
 ) -> AvatarAsset:
     """Turn a FLAME-layout head model into a rigged, textured AvatarAsset.
 
@@ -245,9 +181,12 @@ def head_asset(
         n_betas: length of the sampled β.
         lod_face_budgets: triangle budgets of lod1, lod2, …; default 50 %, 25 %, 10 % of lod0.
             Budgets not below the previous LOD's are skipped.
-        texture_size: albedo/normal size of lod0 and lod1 in pixels (halved for each further LOD,
-            at least 64).
+        texture_sizes: albedo/normal size in pixels per entry of ``lod_face_budgets`` (as
+            ``bake.texture_sizes`` pairs with ``lod.faces``): lod0 takes the first, a simplified
+            LOD its budget's; the last repeats when there are fewer sizes than budgets.
         skin_tone: albedo RGB in [0, 1].
+        padding: gap around the xatlas charts of the simplified LODs, texels.
+        texture_size: shorthand for ``texture_sizes=[texture_size]`` (every LOD that size).
 
     Returns:
         the asset: lod0 (full mesh) and the coarser LODs, skeleton at J(β), rig maps when the
@@ -263,7 +202,6 @@ def head_asset(
     beta = _betas(model, betas, betas_seed, n_betas)
     v_shaped = model.v_template.astype(np.float64) + model.shapedirs[:, :, : beta.shape[0]].astype(np.float64) @ beta
     faces = np.asarray(model.faces, dtype=np.int32)
-    n_v = v_shaped.shape[0]
 
     joints = np.asarray(model.j_regressor, dtype=np.float64) @ v_shaped
     parents = np.asarray(model.parents, dtype=np.int64)
@@ -281,13 +219,8 @@ def head_asset(
     ji0, jw0 = top_influences(model.weights)
     lod0_points = v_shaped.astype(np.float32)
 
-    rig_maps = None
-    if model.arkit_to_expression is not None and model.arkit_to_pose is not None and model.arkit_names:
-        rig_maps = RigMaps(
-            tuple(model.arkit_names),
-            np.asarray(model.arkit_to_expression, dtype=np.float32),
-            np.asarray(model.arkit_to_pose, dtype=np.float32),
-        )
+    rig_maps = RigMaps.of_head_model(model)
+    if rig_maps is not None:
         base = LodMesh(
             "lod0", lod0_points, faces, np.zeros((1, 2), np.float32), np.zeros_like(faces), ji0, jw0,
             blendshapes=[sparse_shape(n, d, g, 0.0) for n, g, d in dense],
@@ -303,10 +236,16 @@ def head_asset(
 
     colors0 = albedo_vertex_colors(v_shaped, model, skin_tone).astype(np.float64)
     parts0 = None if model.part_ids is None else np.asarray(model.part_ids, dtype=np.int64)
+    sizes = [int(texture_size)] if texture_size is not None else [int(size) for size in texture_sizes] or [512]
+
+    def size_of(k: int) -> int:
+        return sizes[min(k, len(sizes) - 1)]
+
     if model.uvs is not None and model.uv_faces is not None:
         uvs0, uv_faces0 = np.asarray(model.uvs, np.float32), np.asarray(model.uv_faces, np.int32)
     else:
-        uvs0, uv_faces0 = _atlas(lod0_points, faces)
+        layout = unwrap(lod0_points, faces, size_of(0), padding)
+        uvs0, uv_faces0 = layout.uvs, layout.uv_faces
 
     lods = [
         LodMesh(
@@ -319,7 +258,7 @@ def head_asset(
             joint_weights=jw0,
             normals=vertex_normals(lod0_points, faces),
             blendshapes=[sparse_shape(n, d, g) for n, g, d in dense],
-            textures=_write_lod_textures("lod0", uvs0, uv_faces0, faces, colors0, texture_size, texture_dir),
+            textures=_write_lod_textures("lod0", uvs0, uv_faces0, faces, colors0, size_of(0), texture_dir),
             face_parts=_face_parts(model, faces, parts0),
         )
     ]
@@ -330,41 +269,35 @@ def head_asset(
         else list(lod_face_budgets)
     )
     written_budgets = [len(faces)]
-    size = texture_size
-    for budget in budgets:
-        if budget >= written_budgets[-1] or budget < 4:
-            continue
-        pts, lod_faces, collapses = fast_simplification.simplify(
-            v_shaped, faces, target_count=int(budget), return_collapses=True
-        )
-        pts, lod_faces, mapping = fast_simplification.replay_simplification(v_shaped, faces, collapses)
-        lod_faces = np.asarray(lod_faces, dtype=np.int32)
-        avg = _collapse_matrix(np.asarray(mapping, dtype=np.int64), pts.shape[0])
-        points = np.asarray(pts, dtype=np.float32)
+    kept = [(i, int(b)) for i, b in enumerate(budgets) if 4 <= b < len(faces)]
+    kept = [(i, b) for k, (i, b) in enumerate(kept) if k == 0 or b < kept[k - 1][1]]
+    names = model.part_names if parts0 is not None and model.part_names else ("skin",)
+    face_part0 = None if parts0 is None or not model.part_names else parts0[faces[:, 0]]
+    levels = build_lods(v_shaped, faces, face_part0, names, [b for _, b in kept]) if kept else []
+    for (index, budget), level in zip(kept, levels, strict=True):
+        avg = collapse_average(level.collapse_map, level.n_points)
         ji, jw = top_influences(avg @ model.weights.astype(np.float64))
-        uvs, uv_faces = _atlas(points, lod_faces)
         name = f"lod{len(lods)}"
-        size = max(64, size // 2) if len(lods) >= 2 else size
-        parts = None
-        if parts0 is not None:  # majority part of the collapsed vertices
-            onehot = sparse.csr_matrix((np.ones(n_v), (np.arange(n_v), parts0)), shape=(n_v, int(parts0.max()) + 1))
-            parts = np.asarray((avg @ onehot).argmax(axis=1)).reshape(-1)
+        size = size_of(index)
+        layout = unwrap(level.points, level.faces, size, padding)
         lods.append(
             LodMesh(
                 name=name,
-                points=points,
-                faces=lod_faces,
-                uvs=uvs,
-                uv_faces=uv_faces,
+                points=level.points,
+                faces=level.faces,
+                uvs=layout.uvs,
+                uv_faces=layout.uv_faces,
                 joint_indices=ji,
                 joint_weights=jw,
-                normals=vertex_normals(points, lod_faces),
+                normals=vertex_normals(level.points, level.faces),
                 blendshapes=[sparse_shape(n, avg @ d, g) for n, g, d in dense],
-                textures=_write_lod_textures(name, uvs, uv_faces, lod_faces, avg @ colors0, size, texture_dir),
-                face_parts=_face_parts(model, lod_faces, parts),
+                textures=_write_lod_textures(
+                    name, layout.uvs, layout.uv_faces, level.faces, avg @ colors0, size, texture_dir
+                ),
+                face_parts=level.part_faces(),
             )
         )
-        written_budgets.append(int(budget))
+        written_budgets.append(budget)
 
     beta32 = beta.astype(np.float32)
     return AvatarAsset(

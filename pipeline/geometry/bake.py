@@ -136,6 +136,33 @@ def texel_samples(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> TexelHits
     return TexelHits(hits.size, pixel, hits.face[first], bary)
 
 
+def bake_vertex_colors(
+    uvs: np.ndarray, uv_faces: np.ndarray, faces: np.ndarray, colors: np.ndarray, size: int
+) -> np.ndarray:
+    """Per-vertex values rasterised into a UV texture, every uncovered texel filled from the nearest chart.
+
+    Args:
+        uvs: (T, 2) float UVs in [0, 1], origin bottom-left.
+        uv_faces: (F, 3) int UV index per face corner.
+        faces: (F, 3) int the mesh's triangles (which vertex each corner is).
+        colors: (V, C) float per-vertex values.
+        size: texture width = height, pixels.
+
+    Returns:
+        (size, size, C) float32 image, row 0 at the top.
+    """
+    values = np.asarray(colors, dtype=np.float64)
+    hits = texel_samples(uvs, uv_faces, size)
+    image = np.zeros((size * size, values.shape[1]), dtype=np.float32)
+    image[hits.pixel] = interpolate(values, faces, hits.face, hits.bary)
+    covered = np.zeros(size * size, dtype=bool)
+    covered[hits.pixel] = True
+    image = image.reshape(size, size, -1)
+    if not covered.any():
+        return image
+    return dilate(image, covered.reshape(size, size), 2 * size, values.mean(axis=0))
+
+
 # ---------------------------------------------------------------------------- surface projection
 
 

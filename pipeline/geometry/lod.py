@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import fast_simplification
 import numpy as np
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from pipeline.geometry.extract import compact, face_areas, is_watertight
@@ -158,6 +159,25 @@ def simplify_mesh(points: np.ndarray, faces: np.ndarray, target: int) -> tuple[n
             remap[~used] = nearest
         out_p, out_f, mapping = out_p[used], remap[out_f], remap[mapping]
     return out_p, out_f.astype(np.int32), mapping
+
+
+def collapse_average(mapping: np.ndarray, n_out: int) -> sparse.csr_matrix:
+    """(n_out, V) row-stochastic matrix averaging the source vertices collapsed into each LOD vertex.
+
+    Args:
+        mapping: (V,) int LOD vertex of each source vertex (`simplify_mesh`'s or `LodLevel.collapse_map`;
+            -1 for a source vertex no face used, which then counts for nothing).
+        n_out: LOD vertex count.
+
+    Multiply per-source-vertex attributes (skin weights, blendshape offsets, colours) by it to get
+    the LOD's; a LOD vertex nothing collapsed into gets zeros.
+    """
+    m_in = np.asarray(mapping, dtype=np.int64)
+    n_in = m_in.shape[0]
+    used = np.nonzero(m_in >= 0)[0]
+    m = sparse.csr_matrix((np.ones(used.size), (m_in[used], used)), shape=(n_out, n_in))
+    counts = np.asarray(m.sum(axis=1)).reshape(-1)
+    return sparse.diags(1.0 / np.maximum(counts, 1.0)) @ m
 
 
 def _nearest_collapsed(src: np.ndarray, lod: np.ndarray, collapse_map: np.ndarray) -> np.ndarray:

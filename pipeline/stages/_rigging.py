@@ -8,28 +8,12 @@ Y up, face +Z) out.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from pipeline.asset import RigMaps, Skeleton
 from pipeline.build.fields import AvatarFields
 from pipeline.geometry.lod import LodLevel
 from pipeline.geometry.rig import LearnedBases, LodRig, bind_points, evaluate_bases, rig_lod, skeleton_from_joints
-
-
-def rig_maps_of(head_model: Any) -> RigMaps | None:
-    """The head model's ARKit maps as `RigMaps`, or None when it has none."""
-    if head_model is None or head_model.arkit_to_expression is None or head_model.arkit_to_pose is None:
-        return None
-    if not head_model.arkit_names:
-        return None
-    return RigMaps(
-        tuple(head_model.arkit_names),
-        np.asarray(head_model.arkit_to_expression, dtype=np.float32),
-        np.asarray(head_model.arkit_to_pose, dtype=np.float32),
-    )
-
 
 EYE_JOINTS = {"left_eye": 3, "right_eye": 4}
 

@@ -92,11 +92,11 @@ class RigStage(Stage):
         return RigSettings()
 
     def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
-        from pipeline.asset import AvatarAsset
+        from pipeline.asset import AvatarAsset, RigMaps
         from pipeline.geometry.attributes import vertex_normals
         from pipeline.runner.asset_io import save_asset
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
-        from pipeline.stages._rigging import rig_lods, rig_maps_of, rigid_joints
+        from pipeline.stages._rigging import rig_lods, rigid_joints
 
         codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
         lods = load_lods(inputs["lods"])
@@ -105,7 +105,7 @@ class RigStage(Stage):
         baked = textures.meta["lods"]
         if not len(lods) == len(layouts) == len(baked):
             raise StageFailed(f"{len(lods)} LODs, {len(layouts)} UV atlases and {len(baked)} baked LODs")
-        rig_maps = rig_maps_of(ctx.resource("head_model"))
+        rig_maps = RigMaps.of_head_model(ctx.resource("head_model"))
         with one_torch_thread():
             fields = avatar_fields(ctx, codes)
             rigid = [rigid_joints(level) for level in lods]

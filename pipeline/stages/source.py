@@ -3,9 +3,9 @@
 ``head`` (``source.mode: head``): the FLAME-layout head model itself, with a random identity β
 and skin tone drawn from the avatar's seed, turned into a rigged, textured `AvatarAsset` by
 `pipeline.head_asset.head_asset` (lod0 is the model's own mesh; every ``lod.faces`` budget
-below it adds a decimated LOD; textures of ``bake.texture_sizes[0]`` pixels for lod0 and lod1,
-halved for each further LOD). It needs no checkpoint. The GANHead source stages are
-`pipeline.stages.sample` and `pipeline.stages.fit`.
+below it adds a decimated LOD; each LOD's textures take the ``bake.texture_sizes`` entry of its
+``lod.faces`` budget, lod0 the first, as in every mode). It needs no checkpoint. The GANHead source
+stages are `pipeline.stages.sample`, `pipeline.stages.fit` and `pipeline.stages.codes_file`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,11 @@ class HeadSettings(StageSettings):
         default_factory=lambda: [30000, 10000, 3000, 800],
         description="Triangle budgets (lod.faces); lod0 is the model's own mesh, each smaller budget adds a LOD.",
     )
-    texture_size: int = Field(2048, ge=16, le=8192, description="lod0/lod1 texture size (bake.texture_sizes[0]).")
+    texture_sizes: list[int] = Field(
+        default_factory=lambda: [2048, 1024, 512, 256],
+        min_length=1,
+        description="Texture size per lod_faces entry (bake.texture_sizes); lod0 takes the first.",
+    )
     n_betas: int = Field(100, ge=1, le=300, description="Identity coefficients β drawn from N(0, I).")
 
 
@@ -36,14 +40,14 @@ class HeadStage(Stage):
     """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
 
     name = "head"
-    version = 2
+    version = 3
     Settings = HeadSettings
     inputs = (AVATAR,)
     outputs = ("asset",)
 
     @classmethod
     def settings_from_config(cls, config: Config) -> HeadSettings:
-        return HeadSettings(lod_faces=list(config.lod.faces), texture_size=config.bake.texture_sizes[0])
+        return HeadSettings(lod_faces=list(config.lod.faces), texture_sizes=list(config.bake.texture_sizes))
 
     def run(self, inputs: Mapping[str, Artifact], settings: HeadSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.head_asset import head_asset
@@ -59,7 +63,7 @@ class HeadStage(Stage):
             betas_seed=ctx.avatar.seed,
             n_betas=settings.n_betas,
             lod_face_budgets=settings.lod_faces,
-            texture_size=settings.texture_size,
+            texture_sizes=settings.texture_sizes,
             skin_tone=tone,
         )
         save_asset(asset, folder)
