@@ -120,9 +120,9 @@ def scan_references(path: Path, search_paths: Sequence[Path] = ()) -> list[RefPr
     from pxr import Sdf
 
     roots = [os.path.realpath(path.parent)] + [os.path.realpath(p) for p in search_paths]
-    problems: list[RefProblem] = []
     if path.suffix.lower() == ".usdz":
-        return problems  # members resolve inside the package; the usdz validators check the rest
+        return _scan_package(path)
+    problems: list[RefProblem] = []
     todo = [os.path.realpath(path)]
     seen: set[str] = set()
     looked = 0
@@ -159,4 +159,33 @@ def scan_references(path: Path, search_paths: Sequence[Path] = ()) -> list[RefPr
                     real = os.path.realpath(target)
                     if os.path.isfile(real):
                         todo.append(real)
+    return problems
+
+
+def _scan_package(path: Path) -> list[RefProblem]:
+    """A ``.usdz``: every path its layers author must stay inside the package (relative, no ``..``)."""
+    from pxr import Sdf
+
+    problems: list[RefProblem] = []
+    todo = [str(path)]
+    seen: set[str] = set()
+    while todo and len(seen) < MAX_LAYERS:
+        identifier = todo.pop()
+        if identifier in seen:
+            continue
+        seen.add(identifier)
+        try:
+            layer = Sdf.Layer.FindOrOpen(identifier)
+        except Exception:  # noqa: BLE001 - a layer that does not parse: the stage rules say why
+            layer = None
+        if layer is None:
+            continue
+        composition, assets = _layer_assets(layer)
+        for kind, items in (("composition", composition), ("asset", assets)):
+            for where, authored in items:
+                if "://" in authored or os.path.isabs(authored) or ".." in Path(authored).parts:
+                    why = f"{authored!r} points outside the package; a usdz may only reference its own members"
+                    problems.append(RefProblem(layer.identifier, where, authored, kind, "OutsideAssetFolder", why))
+                elif kind == "composition":
+                    todo.append(layer.ComputeAbsolutePath(authored))
     return problems

@@ -164,6 +164,8 @@ def find_assets(paths: Sequence[str | Path]) -> list[tuple[str, Path]]:
             if not hits:
                 raise UserError(f"{given}: no {'/'.join(ASSET_SUFFIXES)} files in this directory")
             found += [(str(p), p) for p in hits]
+        elif path.exists() and not path.is_file():
+            raise UserError(f"{given}: not a regular file (a FIFO, device or folder is never opened)")
         elif path.is_file():
             if path.suffix.lower() not in ASSET_SUFFIXES:
                 raise UserError(f"{given}: not an asset file; expected one of {', '.join(ASSET_SUFFIXES)}")

@@ -269,3 +269,27 @@ def test_the_cli_reports_every_asset_of_a_hostile_batch_in_json_and_junit(tmp_pa
     suites = ET.parse(out_xml).getroot()
     names = {s.get("name") for s in suites.iter("testsuite")}
     assert {str(deep), str(broken), str(good)} <= names
+
+
+def test_a_usdz_whose_layer_points_outside_the_package_is_not_composed(tmp_path):
+    from pxr import Sdf
+
+    secret = tmp_path / "secret.usda"
+    secret.write_text('#usda 1.0\ndef "Leak" {}\n')
+    inner = tmp_path / "a.usda"
+    inner.write_text(f'#usda 1.0\n(\n    defaultPrim = "toy"\n    subLayers = [\n        @{secret}@\n    ]\n)\n')
+    package = tmp_path / "pkg" / "a.usdz"
+    package.parent.mkdir()
+    writer = Sdf.ZipFileWriter.CreateNew(str(package))
+    writer.AddFile(str(inner), "a.usda")
+    writer.Save()
+    ids = _ids(validate_paths([package], pxr_checks=False), package)
+    assert "ganhead:ReferencedFiles.OutsideAssetFolder" in ids and "ganhead:StageOpens.CannotOpen" in ids
+
+
+def test_a_fifo_named_as_an_asset_is_one_line_and_exit_2(tmp_path, cli_main, capsys):
+    fifo = tmp_path / "pipe.usda"
+    os.mkfifo(fifo)
+    assert cli_main(["validate", str(fifo)]) == 2
+    err = capsys.readouterr().err
+    assert "not a regular file" in err and "Traceback" not in err
