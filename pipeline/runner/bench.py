@@ -24,6 +24,13 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def _peak_rss_mib(workers: int) -> float:
+    """Peak resident size of one worker, MiB: this process for one worker (it runs the avatars
+    itself), else the largest finished child (the pool's workers; the pool is shut down by then)."""
+    who = resource.RUSAGE_SELF if workers == 1 else resource.RUSAGE_CHILDREN
+    return round(resource.getrusage(who).ru_maxrss / 1024, 1)
+
+
 def _spin(n: int = 4_000_000) -> int:
     total = 0
     for i in range(n):
@@ -68,7 +75,9 @@ def bench_run(
 
     Returns:
         ``avatars``, ``avatars_per_min_<k>w`` and ``seconds_<k>w`` per worker count,
-        ``cpu_s_per_avatar_<k>w`` (CPU time, workers included), ``speedup_<k>w`` relative to the
+        ``cpu_s_per_avatar_<k>w`` (CPU time, workers included), ``peak_rss_mib_per_worker_<k>w``
+        (the largest worker's peak resident size; measure 1 worker first, in a fresh process, for
+        its figure to be the job's alone), ``speedup_<k>w`` relative to the
         first count and ``machine_speedup_<k>w`` (what ``k`` processes of plain Python get here
         now), ``stage_<name>_s`` (mean over the avatars of
         the first run) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
@@ -93,6 +102,7 @@ def bench_run(
             seconds = time.perf_counter() - start
             cpu = _cpu_seconds() - cpu0
         report[f"cpu_s_per_avatar_{k}w"] = round(cpu / count, 2)
+        report[f"peak_rss_mib_per_worker_{k}w"] = _peak_rss_mib(k)
         if result.failed:
             raise RuntimeError(f"bench_run: avatars failed: {result.failed}")
         rate = 60.0 * count / seconds

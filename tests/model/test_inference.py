@@ -102,3 +102,15 @@ def test_avatar_fields_equal_the_model_methods(anchored):
     np.testing.assert_allclose(pose, bases.pose_dirs[0].numpy(), rtol=1e-4, atol=1e-5)
     got_parts = fields.parts(pts)
     assert (got_parts == parts[0].numpy()).mean() > 0.995  # argmax ties may flip by rounding
+
+
+def test_network_bench_reports_the_share_of_the_matmul_rate():
+    from pipeline.build.bench_fields import bench_network
+
+    report = bench_network(points=4096, surface_points=1024, repeats=1)
+    assert report["matmul_2048_gflops"] > 0
+    for query in ("occupancy", "surface"):
+        r = report[query]
+        assert r["points_per_s"] > 0 and r["flops_per_point"] > 1000
+        assert r["gflops"] == pytest.approx(r["points_per_s"] * r["flops_per_point"] / 1e9, rel=0.01)
+    assert report["surface"]["flops_per_point"] > report["occupancy"]["flops_per_point"]
