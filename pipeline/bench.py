@@ -30,6 +30,7 @@ BENCHES: dict[str, str] = {
     "extract": "pipeline.stages.extract:bench_extract",
     "run": "pipeline.runner.bench:bench_run",
     "train": "pipeline.training.trainer:bench_train",
+    "fit": "pipeline.eval.bench_fit:bench_fit",
 }
 
 
@@ -48,6 +49,7 @@ def machine_info() -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "platform": platform.platform(),
+        "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
     }
 
 
@@ -121,6 +123,76 @@ def run_benches(names: list[str] | None = None, progress: Callable[[str], None] 
         results[name]["wall_s"] = round(time.perf_counter() - start, 2)
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"machine": machine_info(), "peak_rss_mib": round(peak_mib, 1), "results": results}
+
+
+def _get(results: dict[str, Any], *keys: str) -> Any:
+    value: Any = results
+    for key in keys:
+        if not isinstance(value, dict) or key not in value:
+            return None
+        value = value[key]
+    return value
+
+
+def speed_markdown(report: dict[str, Any]) -> str:
+    """The README's speed table from a bench report (the ``network``, ``run`` and ``fit`` benches).
+
+    Each figure comes with its same-run baseline: the network's share of a 2048³ matmul, 2 workers
+    against 1, the fit against its goal; the machine line says what it ran on.
+    """
+    m = report["machine"]
+    r = report["results"]
+    rows = [
+        "| figure | value | baseline in the same run | ratio |",
+        "|---|---:|---|---:|",
+    ]
+
+    def fmt(value: Any, spec: str = "") -> str:
+        return "n/a" if value is None else format(value, spec)
+
+    matmul = _get(r, "network", "matmul_2048_gflops")
+    for query in ("occupancy", "surface"):
+        q = _get(r, "network", query) or {}
+        rows.append(f"| network, {query} query: FLOPs per point | {fmt(q.get('flops_per_point'), ',')} | | |")
+        rows.append(
+            f"| network, {query} query: points/s (1 thread) | {fmt(q.get('points_per_s'), ',')} "
+            f"({fmt(q.get('gflops'))} GFLOP/s) | 2048³ fp32 matmul, 1 thread: {fmt(matmul)} GFLOP/s "
+            f"| {fmt(q.get('ratio_to_matmul'), '.0%')} |"
+        )
+    run = r.get("run") or {}
+    one, two = run.get("avatars_per_min_1w"), run.get("avatars_per_min_2w")
+    rows.append(
+        f"| default job, {fmt(run.get('avatars'))} avatars: avatars/min, 1 worker | {fmt(one)} "
+        f"({fmt(run.get('seconds_1w'))} s; {fmt(run.get('cpu_s_per_avatar_1w'))} CPU s/avatar) | | |"
+    )
+    rows.append(
+        f"| default job: avatars/min, 2 workers | {fmt(two)} ({fmt(run.get('seconds_2w'))} s) | 1 worker: "
+        f"{fmt(one)}; two plain-Python processes: {fmt(run.get('machine_speedup_2w'))}× | "
+        f"{fmt(run.get('speedup_2w'))}× |"
+    )
+    rows.append(
+        f"| default job: peak RSS per worker | {fmt(run.get('peak_rss_mib_per_worker_1w'))} MiB (1 worker), "
+        f"{fmt(run.get('peak_rss_mib_per_worker_2w'))} MiB (2 workers) | goal 3 GB | |"
+    )
+    fit = r.get("fit") or {}
+    total = fit.get("scan_s")
+    rows.append(
+        f"| scan fit ({fmt(fit.get('steps'))} steps): wall s | FLAME-layout {fmt(fit.get('flame_fit_s'))}, GANHead "
+        f"{fmt(fit.get('ganhead_fit_s'))}, whole scan {fmt(total)} | goal 60 s | "
+        f"{'n/a' if total is None else format(total / 60.0, '.2f')}× |"
+    )
+    stages = [k[len("stage_") : -len("_s")] for k in run if k.startswith("stage_") and k.endswith("_s")]
+    head = "| " + " | ".join(stages) + " |"
+    sep = "|" + "---:|" * len(stages)
+    vals = "| " + " | ".join(fmt(run.get(f"stage_{s}_s")) for s in stages) + " |"
+    machine = (
+        f"{m.get('cores')} cores ({m.get('cpu')}), {m.get('memory_gib')} GiB, Python {m.get('python')}, "
+        f"torch {m.get('torch')}; load average {m.get('load_average', 'n/a')} at the start"
+    )
+    parts = ["Machine: " + machine, "", *rows]
+    if stages:
+        parts += ["", "Per-stage means with 1 worker, seconds:", "", head, sep, vals]
+    return "\n".join(parts) + "\n"
 
 
 def write_json(report: dict[str, Any], path: Path) -> Path:

@@ -27,12 +27,19 @@ def _flatten(metrics: dict, prefix: str = "") -> list[tuple[str, object]]:
 def bench(
     out: Path = typer.Option(Path("bench.json"), "--out", help="Where to write the JSON report."),
     only: list[str] = typer.Option([], "--only", help="Run only these benches (repeatable)."),
+    markdown: Path | None = typer.Option(
+        None, "--markdown", help="Also write the README's speed table (network, run, fit) to this file."
+    ),
 ) -> None:
     """Run the benchmarks and write a JSON report plus a table on the terminal."""
-    from pipeline.bench import run_benches, write_json
+    from pipeline.atomic import atomic_write_text
+    from pipeline.bench import run_benches, speed_markdown, write_json
 
     report = run_benches(only or None, progress=lambda name: console.print(f"[dim]bench {name} ...[/]"))
     write_json(report, out)
+    if markdown is not None:
+        atomic_write_text(markdown, speed_markdown(report))
+        console.print(f"wrote {markdown}")
     table = Table(title=f"ganhead bench ({report['machine']['cores']} cores, {report['machine']['cpu']})")
     table.add_column("bench")
     table.add_column("metric")

@@ -16,3 +16,30 @@ def test_bench_run_reports_throughput_and_stage_times():
     assert report["peak_rss_mib_per_worker_1w"] > 50  # python, numpy, pxr and the job itself
     for stage in ("head", "export", "validate", "preview"):
         assert report[f"stage_{stage}_s"] > 0
+
+
+def test_speed_table_states_each_figure_with_its_baseline():
+    from pipeline.bench import machine_info, speed_markdown
+
+    report = {
+        "machine": machine_info(),
+        "results": {
+            "network": {
+                "matmul_2048_gflops": 80.0,
+                "occupancy": {
+                    "flops_per_point": 128000,
+                    "points_per_s": 300000,
+                    "gflops": 38.4,
+                    "ratio_to_matmul": 0.48,
+                },
+            },
+            "run": {"avatars": 4, "avatars_per_min_1w": 3.0, "avatars_per_min_2w": 5.7, "speedup_2w": 1.9},
+            "fit": {"scan_s": 90.0, "steps": "150+150"},
+        },
+    }
+    table = speed_markdown(report)
+    assert f"{report['machine']['cores']} cores" in table
+    assert "| 48% |" in table and "80.0 GFLOP/s" in table  # the network against the same run's matmul
+    assert "| 1.9× |" in table and "1 worker: 3.0" in table
+    assert "| 1.50× |" in table  # the fit against its 60 s goal
+    assert "surface query: points/s (1 thread) | n/a" in table  # a bench that did not run says so
