@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,6 +56,27 @@ def eye_radii(model: HeadModel, vertices: np.ndarray, joints: np.ndarray) -> np.
         idx = np.nonzero(model.part_ids == model.part_names.index(name))[0]
         out.append(float(np.linalg.norm(vertices[idx] - joints[3 + side], axis=1).mean()))
     return np.asarray(out)
+
+
+_TREES: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, Any]] = {}
+
+
+def _template_tree(vertices: np.ndarray, faces: np.ndarray) -> Any:
+    """libigl's bounding-box tree of a template mesh, built once (queries come in many blocks).
+
+    Kept outside `TemplateSurface` so the surface stays plain data (copied and pickled with the
+    model); the cache holds the arrays it is keyed by, so their ids are not reused.
+    """
+    key = (id(vertices), id(faces))
+    if key not in _TREES:
+        import igl
+
+        tree = igl.AABB()
+        tree.init(vertices, faces)
+        if len(_TREES) >= 4:
+            _TREES.pop(next(iter(_TREES)))
+        _TREES[key] = (vertices, faces, tree)
+    return _TREES[key][2]
 
 
 @dataclass(frozen=True)
@@ -96,9 +118,7 @@ class TemplateSurface:
         import igl
 
         p = np.ascontiguousarray(points, np.float64)
-        tree = igl.AABB()
-        tree.init(self.vertices, self.faces)
-        sq, face, close = tree.squared_distance(self.vertices, self.faces, p)
+        sq, face, close = _template_tree(self.vertices, self.faces).squared_distance(self.vertices, self.faces, p)
         face = np.asarray(face, np.int64)
         tri = self.vertices[self.faces[face]]
         bary = igl.barycentric_coordinates(
