@@ -18,6 +18,7 @@ from pathlib import Path
 
 MAX_LAYERS = 500  # distinct layers followed from one asset
 MAX_REFERENCES = 20000  # asset paths looked at from one asset
+MAX_COMPOSED_PRIMS = 1_000_000  # prims the references of one asset may expand to
 
 
 @dataclass(frozen=True)
@@ -189,3 +190,71 @@ def _scan_package(path: Path) -> list[RefProblem]:
                 elif kind == "composition":
                     todo.append(layer.ComputeAbsolutePath(authored))
     return problems
+
+
+def composed_prims(path: Path, limit: int = MAX_COMPOSED_PRIMS) -> int:
+    """An upper estimate of the prims ``path`` composes to, counted on the layers without composing.
+
+    Every prim spec counts once, plus, for each reference or payload, the prims of the subtree it
+    brings in (internal ``</Prim>`` references and other layers' default or named prims), every
+    variant included. Counting stops as soon as ``limit`` is passed (a few kilobytes of nested
+    references can otherwise expand to millions of prims and keep the composer busy for minutes).
+    """
+    from pxr import Sdf
+
+    layers: dict[str, Sdf.Layer | None] = {}
+    memo: dict[tuple[str, str], int] = {}
+    busy: set[tuple[str, str]] = set()
+
+    def layer_of(identifier: str) -> Sdf.Layer | None:
+        if identifier not in layers:
+            try:
+                layers[identifier] = Sdf.Layer.FindOrOpen(identifier)
+            except Exception:  # noqa: BLE001 - unreadable: counted as nothing here
+                layers[identifier] = None
+        return layers[identifier]
+
+    def count(layer: Sdf.Layer, spec: Sdf.PrimSpec, depth: int) -> int:
+        key = (layer.identifier, str(spec.path))
+        if key in memo:
+            return memo[key]
+        if key in busy or depth > 256:
+            return limit + 1  # a cycle or absurd depth: the composer would refuse or crawl
+        busy.add(key)
+        total = 1
+        children = list(spec.nameChildren) + [v.primSpec for vs in spec.variantSets for v in vs.variants]
+        for child in children:
+            total += count(layer, child, depth + 1)
+            if total > limit:
+                break
+        for op_name in ("referenceList", "payloadList"):
+            if total > limit:
+                break
+            for item in getattr(spec, op_name).GetAddedOrExplicitItems():
+                target_layer = layer
+                if item.assetPath:
+                    target_layer = layer_of(layer.ComputeAbsolutePath(item.assetPath))
+                if target_layer is None:
+                    continue
+                prim_path = item.primPath
+                if prim_path.isEmpty:
+                    default = target_layer.defaultPrim
+                    prim_path = Sdf.Path.absoluteRootPath.AppendChild(default) if default else Sdf.Path()
+                target = target_layer.GetPrimAtPath(prim_path) if not prim_path.isEmpty else None
+                if target is not None:
+                    total += count(target_layer, target, depth + 1)
+                if total > limit:
+                    break
+        busy.discard(key)
+        memo[key] = min(total, limit + 1)
+        return memo[key]
+
+    root = layer_of(str(path))
+    if root is None:
+        return 0
+    total = 0
+    for spec in root.rootPrims:
+        total += count(root, spec, 0)
+        if total > limit:
+            return limit + 1
+    return total

@@ -308,12 +308,15 @@ def _validate_usd(
     runner = _Runner(display, [r for r in rules if r.applies_to is not AppliesTo.GLB_FILE])
     pxr_results = {v.name: RuleResult(v.name, v.doc) for v in validators}
 
-    from pipeline.validation.references import scan_references
+    from pipeline.validation.references import MAX_COMPOSED_PRIMS, RefProblem, composed_prims, scan_references
 
     asset = UsdAsset(path=path, display=display, options=options)
     asset.references = scan_references(path, options.search_paths)
+    if not asset.references and composed_prims(path) > MAX_COMPOSED_PRIMS:
+        why = f"its references expand to more than {MAX_COMPOSED_PRIMS} prims (nested references); not composed"
+        asset.references.append(RefProblem(str(path), "", "", "composition", "ReferenceExplosion", why))
     if any(p.kind == "composition" for p in asset.references):
-        asset.open_error = "not opened: it references files outside the asset's folder (see ganhead:ReferencedFiles)"
+        asset.open_error = "not opened: its references were refused (see ganhead:ReferencedFiles)"
     else:
         _open_stage(asset)
     root = asset.root()

@@ -293,3 +293,20 @@ def test_a_fifo_named_as_an_asset_is_one_line_and_exit_2(tmp_path, cli_main, cap
     assert cli_main(["validate", str(fifo)]) == 2
     err = capsys.readouterr().err
     assert "not a regular file" in err and "Traceback" not in err
+
+
+def test_a_few_kilobytes_of_nested_references_are_refused_without_composing(tmp_path, clean_exports):
+    levels = 22  # each level references the next twice: 2**22 prims once composed
+    text = '#usda 1.0\n(\n    defaultPrim = "L0"\n)\n'
+    for i in range(levels):
+        body = "".join(
+            f'    def Xform "{c}" (\n        prepend references = </L{i + 1}>\n    )\n    {{\n    }}\n' for c in "ab"
+        )
+        text += f'def Xform "L{i}"\n{{\n{body if i + 1 < levels else ""}}}\n'
+    path = tmp_path / "nest.usda"
+    path.write_text(text)
+    assert path.stat().st_size < 5000
+    report = validate_paths([path, clean_exports["glb"]], pxr_checks=False, limits=ValidationLimits(seconds=60))
+    ids = _ids(report, path)
+    assert "ganhead:ReferencedFiles.ReferenceExplosion" in ids and "ganhead:Validator.ValidatorTimeout" not in ids
+    assert report.assets[1].passed
