@@ -48,6 +48,9 @@ class ExtractSettings(StageSettings):
         description="MISE refinement margin around the level, logit units.",
     )
     dilation: int = Field(1, ge=0, le=4, description="MISE active-cell dilation per level, cells.")
+    final_dilation: int = Field(
+        0, ge=0, le=4, description="MISE dilation of the last level, cells (the surface is known there)."
+    )
     min_part_fraction: float = Field(
         0.005, ge=0.0, le=1.0, description="Extra components (eyes) are kept when their area ≥ this × the head's."
     )
@@ -69,7 +72,7 @@ def extract_canonical(fields: Any, settings: ExtractSettings, chunk: int) -> Any
     Args:
         fields: the avatar's `pipeline.build.fields.AvatarFields` (occupancy, FLAME vertices and eye
             anchors, model frame).
-        settings: resolution, MISE start, margin, near, dilation, min_part_fraction.
+        settings: resolution, MISE start, margin, near, dilation, final_dilation, min_part_fraction.
         chunk: points per network call.
 
     Returns:
@@ -90,6 +93,7 @@ def extract_canonical(fields: Any, settings: ExtractSettings, chunk: int) -> Any
         start=settings.mise_start,
         near=settings.near,
         dilation=settings.dilation,
+        final_dilation=settings.final_dilation,
         min_part_fraction=settings.min_part_fraction,
         anchors=fields.anchors,
         drop_unanchored=bool(fields.anchors),  # blobs in empty space are not parts; eyeballs are
@@ -119,7 +123,7 @@ class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 3
+    version = 4
     Settings = ExtractSettings
     inputs = ("codes",)
     outputs = ("surface",)
