@@ -138,3 +138,26 @@ def test_checkpoint_metadata_asking_for_huge_networks_is_refused_before_they_are
     assert child.returncode == 0, child.stderr[-2000:]
     line = child.stdout.strip()
     assert "bad.safetensors" in line and ("far larger tensors" in line or "do not fit" in line), line
+
+
+def test_an_output_path_that_cannot_be_written_is_one_line(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    line = _one_line(_cli("head", "export", "--out", str(blocker / "head.ply")))
+    assert str(blocker) in line
+
+
+def test_a_full_disk_while_writing_is_one_line(tmp_path):
+    code = (
+        "import errno, sys\n"
+        "from pipeline import cli\n"
+        "import pipeline.model.head_mesh as head_mesh\n"
+        "def full(*args, **kwargs):\n"
+        "    raise OSError(errno.ENOSPC, 'No space left on device', sys.argv[1])\n"
+        "head_mesh.write_mesh = full\n"
+        "sys.exit(cli.main(['head', 'export', '--out', sys.argv[1]]))\n"
+    )
+    out = tmp_path / "head.ply"
+    child = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, env=ENV, timeout=300)
+    line = _one_line(child)
+    assert "disk is full" in line and str(out) in line

@@ -6,6 +6,8 @@ errors print one line (file, field, what was expected); ``--debug`` shows the tr
 
 from __future__ import annotations
 
+import errno
+import re
 import sys
 
 import typer
@@ -43,6 +45,26 @@ app.add_typer(build.app)
 app.add_typer(eval_cli.app, name="eval")
 
 
+_WRITE_ERRNOS = (
+    errno.EACCES,
+    errno.EPERM,
+    errno.EROFS,
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.EEXIST,
+)
+_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[A-Za-z0-9_]+\.tmp[^/]*$")
+
+
+def _destination(path: str) -> str:
+    """The file a temporary name (`pipeline.atomic`) stands for, else ``path`` itself."""
+    parent, _, name = path.rpartition("/")
+    match = _TEMP_NAME.match(name)
+    return f"{parent}/{match['name']}" if match and parent else path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     debug = "--debug" in (argv if argv is not None else sys.argv[1:])
@@ -53,6 +75,19 @@ def main(argv: list[str] | None = None) -> int:
             raise
         typer.echo(f"error: {err.message}", err=True)
         return err.exit_code
+    except OSError as err:
+        # a file the command had to write could not be: no permission, read-only, a full disk
+        if debug or err.errno not in _WRITE_ERRNOS:
+            raise
+        where = _destination(str(err.filename)) if err.filename else "output"
+        hint = " (the disk is full)" if err.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+        typer.echo(f"error: {where}: {err.strerror}{hint}", err=True)
+        return 2
+    except MemoryError:
+        if debug:
+            raise
+        typer.echo("error: out of memory (an input asks for more memory than there is; --debug shows where)", err=True)
+        return 2
     except typer.Exit as ex:
         return int(ex.exit_code or 0)
     except (typer.Abort, KeyboardInterrupt):
