@@ -116,8 +116,15 @@ def test_crowd_passes_openusd_validators_and_fails_on_a_missing_payload(delivere
 
 def test_validating_a_run_folder_checks_the_crowd_too(delivered_run: Path):
     report = validate_paths([delivered_run])
-    names = sorted(Path(a.path).name for a in report.assets)
-    assert "crowd.usda" in names and len(names) == 7  # 3 × (usdc + glb) + the crowd
+    checked = {Path(a.path).relative_to(delivered_run).as_posix() for a in report.assets}
+    delivered = {
+        f
+        for a in manifest(delivered_run)["avatars"]
+        for v in a["files"].values()
+        for f in (v if isinstance(v, list) else [v])
+        if f.endswith((".usd", ".usda", ".usdc", ".usdz", ".glb"))
+    }
+    assert checked == delivered | {"crowd.usda"}
     assert report.passed
 
 
