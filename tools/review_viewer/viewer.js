@@ -3,7 +3,6 @@
 // (the page also works from file://, where ES modules do not load) that defines
 // window.GanheadViewer.
 import {
-  ACESFilmicToneMapping,
   AmbientLight,
   Box3,
   Color,
@@ -23,12 +22,11 @@ class Viewer {
     this.canvas = canvas;
     // preserveDrawingBuffer: the page (and its browser test) can read the pixels it shows
     this.renderer = new WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-    this.renderer.outputColorSpace = SRGBColorSpace;
-    this.renderer.toneMapping = ACESFilmicToneMapping;
+    this.renderer.outputColorSpace = SRGBColorSpace; // no tone mapping: the albedo's colours as authored
     this.scene = new Scene();
     this.scene.background = new Color(0x2b2d31);
-    this.scene.add(new AmbientLight(0xffffff, 0.6));
-    const key = new DirectionalLight(0xffffff, 2.2);
+    this.scene.add(new AmbientLight(0xffffff, 0.8));
+    const key = new DirectionalLight(0xffffff, 2.0);
     key.position.set(0.6, 0.8, 1.2);
     this.scene.add(key);
     const rim = new DirectionalLight(0xffffff, 0.8);
@@ -87,6 +85,9 @@ class Viewer {
       const mats = Array.isArray(o.material) ? o.material : [o.material];
       for (const m of mats) for (const k of ['map', 'normalMap']) if (m && m[k]) textures.add(`${k}:${m[k].uuid}`);
     });
+    // the skin's targets first (the expressions a reviewer tries), then the other parts'
+    const skinFirst = (m) => (m.mesh.userData && m.mesh.userData.part === 'skin' ? 0 : 1);
+    this.morphs.sort((a, b) => skinFirst(a) - skinFirst(b));
     this.frame();
     return {
       meshes,

@@ -95,7 +95,8 @@
       lods.append(el('tr', {}, el('td', { text: lod.name }), el('td', { text: String(lod.faces) }), el('td', { text: String(lod.points) }), el('td', { text: lod.texture_size ? `${lod.texture_size}²` : '–' })));
     }
     const sizes = p.sizes || {};
-    const sizeRows = Object.keys(sizes).map((k) => [k, bytes(sizes[k])]);
+    const roles = Object.keys(sizes).filter((k) => k !== 'total');
+    const sizeRows = [...roles, ...('total' in sizes ? ['total'] : [])].map((k) => [k, bytes(sizes[k])]);
     const links = el('div', { class: 'links' });
     for (const role of ['usd', 'glb']) if (files[role]) links.append(el('a', { href: files[role], text: files[role].split('/').pop() }));
     const view = el('button', { type: 'button', class: 'view3d', text: '3D view', disabled: !files.glb });
