@@ -20,10 +20,12 @@ REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 
 
-def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "pipeline", *args], capture_output=True, text=True, env=ENV, timeout=timeout
-    )
+def _cli(capsys, *args: str) -> str:
+    """Run ``ganhead ARGS`` in this process; it must exit 2 with one line on stderr (returned)."""
+    from pipeline.cli import main
+
+    assert main(list(args)) == 2
+    return _one_line(subprocess.CompletedProcess(args, 2, "", capsys.readouterr().err))
 
 
 def _one_line(child: subprocess.CompletedProcess) -> str:
@@ -50,11 +52,12 @@ def _alias_bomb() -> str:
         ("batch: " + "[" * 100_000 + "]" * 100_000 + "\n", "nested deeper than"),
         ("batch:\n" + "".join(" " * (2 * i) + "-\n" for i in range(1, 100)), "nested deeper than"),
     ],
+    ids=["alias_bomb", "100k_deep_flow", "100_deep_block"],
 )
-def test_a_hostile_yaml_config_is_one_line_and_exit_2(tmp_path, text, fragment):
+def test_a_hostile_yaml_config_is_one_line_and_exit_2(tmp_path, capsys, text, fragment):
     path = tmp_path / "config.yaml"
     path.write_text(text)
-    line = _one_line(_cli("config", "check", str(path)))
+    line = _cli(capsys, "config", "check", str(path))
     assert str(path) in line and fragment in line
 
 
@@ -87,8 +90,9 @@ def test_a_13500_squared_png_texture_is_refused_from_its_header(tmp_path):
 @pytest.mark.parametrize(
     ("key", "value"),
     [("v_template", np.array([["a", "b", "c"]])), ("f", np.array([[0.5, "x", None]], dtype=object))],
+    ids=["strings", "objects"],
 )
-def test_wrong_value_types_in_a_head_model_are_one_line(tmp_path, key, value):
+def test_wrong_value_types_in_a_head_model_are_one_line(tmp_path, capsys, key, value):
     from pipeline.testing.tiny_head import tiny_head_model
 
     model = tiny_head_model()
@@ -98,26 +102,29 @@ def test_wrong_value_types_in_a_head_model_are_one_line(tmp_path, key, value):
     arrays[key] = value
     bad = tmp_path / "bad.npz"
     np.savez(bad, **arrays)
-    line = _one_line(_cli("head", "export", "--flame-model", str(bad), "--out", str(tmp_path / "h.ply")))
+    line = _cli(capsys, "head", "export", "--flame-model", str(bad), "--out", str(tmp_path / "h.ply"))
     assert str(bad) in line and key in line
 
 
 def test_a_safetensors_header_claiming_a_57_gb_tensor_is_one_line(tmp_path):
+    from pipeline.errors import UserError
+    from pipeline.model.checkpoint import load_checkpoint
+
     header = {"big": {"dtype": "F32", "shape": [120_000, 120_000], "data_offsets": [0, 57_600_000_000]}}
     raw = json.dumps(header).encode()
     ckpt = tmp_path / "huge.safetensors"
     ckpt.write_bytes(struct.pack("<Q", len(raw)) + raw + b"\0" * 64)
-    code = "import sys; from pipeline.model.checkpoint import load_checkpoint; load_checkpoint(sys.argv[1])"
-    cmd = [sys.executable, "-c", code, str(ckpt)]
-    child = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=120)
-    assert child.returncode == 1 and "UserError" in child.stderr, child.stderr[-2000:]
-    assert "MemoryError" not in child.stderr and "huge.safetensors" in child.stderr.splitlines()[-1]
+    with pytest.raises(UserError) as err:
+        load_checkpoint(ckpt)
+    assert str(ckpt) in err.value.message and "\n" not in err.value.message
 
 
 def test_checkpoint_metadata_asking_for_huge_networks_is_refused_before_they_are_built(tmp_path):
     from safetensors import safe_open
     from safetensors.torch import save_file
 
+    from pipeline.errors import UserError
+    from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint
     from pipeline.testing.tiny_ganhead import write_tiny_checkpoint
 
     src = write_tiny_checkpoint(tmp_path / "tiny.safetensors")
@@ -129,35 +136,28 @@ def test_checkpoint_metadata_asking_for_huge_networks_is_refused_before_they_are
     meta["ganhead"] = json.dumps(doc)
     bad = tmp_path / "bad.safetensors"
     save_file(tensors, str(bad), metadata=meta)
-    code = (
-        "import sys\nfrom pipeline.errors import UserError\n"
-        "from pipeline.model.checkpoint import load_checkpoint, model_from_checkpoint\n"
-        "try:\n    model_from_checkpoint(load_checkpoint(sys.argv[1]))\nexcept UserError as err:\n    print(err)\n"
-    )
-    child = subprocess.run([sys.executable, "-c", code, str(bad)], capture_output=True, text=True, env=ENV, timeout=300)
-    assert child.returncode == 0, child.stderr[-2000:]
-    line = child.stdout.strip()
-    assert "bad.safetensors" in line and ("far larger tensors" in line or "do not fit" in line), line
+    with pytest.raises(UserError) as err:
+        model_from_checkpoint(load_checkpoint(bad))
+    assert str(bad) in err.value.message and "far larger tensors" in err.value.message
 
 
-def test_an_output_path_that_cannot_be_written_is_one_line(tmp_path):
+def test_an_output_path_that_cannot_be_written_is_one_line(tmp_path, capsys):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
-    line = _one_line(_cli("head", "export", "--out", str(blocker / "head.ply")))
+    line = _cli(capsys, "head", "export", "--out", str(blocker / "head.ply"))
     assert str(blocker) in line
 
 
-def test_a_full_disk_while_writing_is_one_line(tmp_path):
-    code = (
-        "import errno, sys\n"
-        "from pipeline import cli\n"
-        "import pipeline.model.head_mesh as head_mesh\n"
-        "def full(*args, **kwargs):\n"
-        "    raise OSError(errno.ENOSPC, 'No space left on device', sys.argv[1])\n"
-        "head_mesh.write_mesh = full\n"
-        "sys.exit(cli.main(['head', 'export', '--out', sys.argv[1]]))\n"
-    )
+def test_a_full_disk_while_writing_is_one_line(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import pipeline.model.head_mesh as head_mesh
+
     out = tmp_path / "head.ply"
-    child = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, env=ENV, timeout=300)
-    line = _one_line(child)
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out))
+
+    monkeypatch.setattr(head_mesh, "write_mesh", full)
+    line = _cli(capsys, "head", "export", "--out", str(out))
     assert "disk is full" in line and str(out) in line

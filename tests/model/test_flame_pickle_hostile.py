@@ -89,17 +89,28 @@ HOSTILE = {
 }
 
 
+def test_crafted_pickles_do_not_crash_the_process_that_loads_them(tmp_path):
+    paths = []
+    for name, (make, _) in sorted(HOSTILE.items()):
+        paths.append(tmp_path / f"{name}.pkl")
+        paths[-1].write_bytes(make())
+    code = (
+        "import sys\nfrom pipeline.errors import UserError\nfrom pipeline.model.flame_pickle import load_flame_pickle\n"
+        "for p in sys.argv[1:]:\n    try:\n        load_flame_pickle(p)\n"
+        "    except UserError:\n        print('refused')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    child = subprocess.run([sys.executable, "-c", code, *map(str, paths)], capture_output=True, text=True, env=env,
+                           timeout=120)  # fmt: skip
+    assert child.returncode == 0, (child.returncode, child.stderr[-2000:])
+    assert child.stdout.split() == ["refused"] * len(paths)
+
+
 @pytest.mark.parametrize("name", sorted(HOSTILE))
-def test_crafted_pickle_is_refused_with_one_line_and_exit_2(tmp_path, name):
+def test_crafted_pickle_is_refused_with_one_line(tmp_path, name):
     make, fragment = HOSTILE[name]
     path = tmp_path / f"{name}.pkl"
     path.write_bytes(make())
-    code = "import sys; from pipeline.model.flame_pickle import load_flame_pickle; load_flame_pickle(sys.argv[1])"
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    child = subprocess.run(
-        [sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=env, timeout=120
-    )
-    assert child.returncode == 1 and "UserError" in child.stderr, (child.returncode, child.stderr[-2000:])
     with pytest.raises(UserError, match=fragment) as err:
         load_flame_pickle(path)
     assert "\n" not in err.value.message and str(path) in err.value.message
