@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, build, config_cmd, data, head, run, sample, stages, train, validate
+from pipeline.cli import animate, bench, build, config_cmd, data, head, review, run, sample, stages, train, validate
 from pipeline.cli import eval as eval_cli
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
@@ -41,6 +41,7 @@ app.add_typer(train.app)
 app.add_typer(sample.app)
 app.add_typer(build.app)
 app.add_typer(eval_cli.app, name="eval")
+app.add_typer(review.app)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import base64
 import contextlib
-import functools
-import http.server
 import json
 import os
 import shutil
@@ -45,23 +43,13 @@ def chromium_path() -> str:
 @contextlib.contextmanager
 def serve(folder: str | Path) -> Iterator[str]:
     """Serve ``folder`` read-only over http on 127.0.0.1; yields the base URL (``http://127.0.0.1:PORT/``)."""
+    from pipeline.delivery.serve import make_server, server_url
 
-    class Quiet(http.server.SimpleHTTPRequestHandler):
-        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
-            pass
-
-    class Server(http.server.ThreadingHTTPServer):
-        daemon_threads = True
-
-        def handle_error(self, request: Any, client_address: Any) -> None:
-            pass  # a browser that drops a connection (a cancelled load) is not the server's error
-
-    handler = functools.partial(Quiet, directory=str(folder))
-    server = Server(("127.0.0.1", 0), handler)
+    server = make_server(folder)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
-        yield f"http://127.0.0.1:{server.server_address[1]}/"
+        yield server_url(server)
     finally:
         server.shutdown()
         server.server_close()

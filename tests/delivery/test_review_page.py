@@ -168,5 +168,6 @@ def test_page_opened_from_disk_shows_the_cards_and_says_how_to_see_3d(delivered_
         browser.evaluate("document.querySelector('.card .view3d').click()")
         assert browser.evaluate(f"{VIEWER}.dataset.state") == "error"
         assert browser.evaluate(f"{VIEWER}.dataset.error") == "file-url"
-        assert "python -m http.server" in browser.evaluate("document.getElementById('viewer-note').textContent")
+        note = browser.evaluate("document.getElementById('viewer-note').textContent")
+        assert "ganhead review" in note and "python -m http.server" in note
         assert browser.errors() == []  # nothing was fetched that could fail

@@ -177,7 +177,8 @@
       dialog.dataset.error = 'file-url';
       note.textContent =
         'Browsers do not let a page opened from disk read the glb files beside it. Serve this folder instead: ' +
-        'python -m http.server --directory <this folder> 8000, then open http://localhost:8000/';
+        'ganhead review <this folder> (or python -m http.server --directory <this folder> 8000), ' +
+        'then open http://localhost:8000/';
       return;
     }
     note.textContent = 'loading…';
