@@ -12,7 +12,7 @@ import sys
 
 import typer
 
-from pipeline.cli import animate, bench, build, config_cmd, data, head, run, sample, stages, train, validate
+from pipeline.cli import animate, bench, build, config_cmd, data, head, review, run, sample, stages, train, validate
 from pipeline.cli import eval as eval_cli
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
@@ -43,6 +43,7 @@ app.add_typer(train.app)
 app.add_typer(sample.app)
 app.add_typer(build.app)
 app.add_typer(eval_cli.app, name="eval")
+app.add_typer(review.app)
 
 
 _WRITE_ERRNOS = (
