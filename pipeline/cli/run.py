@@ -159,6 +159,9 @@ def _summary(result: BatchResult) -> None:
     console.print(table)
     for entry in [a for a in result.avatars if a["status"] == "failed"][:20]:
         console.print(f"failed {entry['id']}: {entry['error']}", markup=False, highlight=False, soft_wrap=True)
+    for entry in result.avatars:  # cache entries whose bytes changed on disk, workers or nodes lost
+        for line in [*entry.get("cache_repairs", []), *entry.get("attempts", [])][:5]:
+            console.print(f"warning: {entry['id']}: {line}", markup=False, highlight=False, soft_wrap=True)
     summary = result.manifest["summary"]
     if summary["stage_runs"] == 0 and all(a["stages"] for a in result.avatars):
         total = summary["ok"] + summary["failed"] + summary["pending"]

@@ -38,7 +38,7 @@ def _one_line(capsys) -> str:
     return lines[0]
 
 
-def test_a_cached_file_changed_on_disk_is_recomputed_reported_and_never_delivered(copy_run, cli_main):
+def test_a_cached_file_changed_on_disk_is_recomputed_reported_and_never_delivered(copy_run, cli_main, capsys):
     out, config = copy_run()
     before = _manifest(out)["avatars"][0]
     glb_rel = before["files"]["glb"]
@@ -48,6 +48,7 @@ def test_a_cached_file_changed_on_disk_is_recomputed_reported_and_never_delivere
     cached.write_bytes(bytes(data))
     (out / glb_rel).write_bytes(bytes(data))  # and the delivered copy, as if it had been published
     assert cli_main(["run", str(config), "--out", str(out)]) == 0
+    assert f"warning: {IDS[0]}: cache entry export/" in capsys.readouterr().err
     after = _manifest(out)
     jsonschema.Draft202012Validator(manifest_schema()).validate(after)
     entry = after["avatars"][0]
