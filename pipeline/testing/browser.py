@@ -85,6 +85,7 @@ class Chromium:
             "--headless=new",
             "--no-sandbox",  # CI runs as root, where chromium's sandbox refuses to start
             "--disable-gpu-sandbox",
+            "--disable-dev-shm-usage",  # containers often have a tiny /dev/shm
             "--use-angle=swiftshader",
             "--enable-unsafe-swiftshader",  # WebGL on the CPU (no GPU in CI)
             "--no-first-run",
