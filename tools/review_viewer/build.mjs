@@ -1,9 +1,10 @@
 // Bundle viewer.js (three.js, GLTFLoader, OrbitControls) into one minified classic script and
 // copy three.js's licence beside it: `npm ci && npm run build` in tools/review_viewer.
+// `node build.mjs DIR` writes to DIR instead (CI rebuilds into a temporary folder and compares).
 import { build } from 'esbuild';
 import { copyFileSync, readFileSync } from 'node:fs';
 
-const out = '../../pipeline/delivery/web';
+const out = process.argv[2] || '../../pipeline/delivery/web';
 const three = JSON.parse(readFileSync('node_modules/three/package.json', 'utf8')).version;
 await build({
   entryPoints: ['viewer.js'],
