@@ -5,8 +5,8 @@ timings) is embedded as JSON, its script and style and the three.js viewer bundl
 ``OUT/review/`` (`WEB_FILES`, from ``pipeline/delivery/web/``; the bundle is built by
 ``tools/review_viewer`` from pinned npm packages, three.js's licence beside it), and every image
 and glb it shows is a relative path under ``OUT``. The 3D view reads the glb with ``fetch``,
-which browsers refuse to a page opened from disk (``file://``); served by any static server
-(``python -m http.server --directory OUT``) everything works, and from disk everything but the
+which browsers refuse to a page opened from disk (``file://``); served (``ganhead review OUT``,
+`pipeline.delivery.serve`, or any static server) everything works, and from disk everything but the
 3D view does (it then says how to serve the folder). Nothing time-dependent is written, so an
 unchanged run gives byte-identical files.
 """
