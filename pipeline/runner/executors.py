@@ -6,7 +6,9 @@ small result dicts travel back (files go straight to the shared ``OUT/.cache``).
 
 - `LocalExecutor`: ``workers == 1`` runs in this process; more start a ``spawn`` process pool
   whose workers run single-threaded (BLAS, OpenMP), so K workers use about K cores, and die
-  with the run (Linux ``PR_SET_PDEATHSIG``), so a killed run leaves no writers behind. Scripts
+  with the run (Linux ``PR_SET_PDEATHSIG``), so a killed run leaves no writers behind. An avatar
+  whose worker died (or that was in flight when another worker died) is tried once more in a new
+  pool (`POOL_ATTEMPTS`), the lost try recorded in ``attempts``. Scripts
   that call `run_batch` with more than one worker need the usual ``if __name__ == "__main__":``
   guard (``spawn`` re-imports the main script).
 - `RayExecutor` (extra ``ray``): one Ray task per avatar. Without an address it starts a Ray
@@ -39,6 +41,7 @@ SINGLE_THREAD_ENV = {
 }
 RAY_EXTRA = "ray"
 RAY_ATTEMPTS = 3  # tries per avatar when its worker or node dies
+POOL_ATTEMPTS = 2  # tries per avatar when its local pool worker dies (an OOM kill would likely repeat)
 # Ray errors that mean the task's process or node went away (not that the avatar's code failed)
 _LOST = ("NodeDiedError", "WorkerCrashedError", "ObjectLostError", "OwnerDiedError", "LocalRayletDiedError",
          "ObjectReconstructionFailedError")  # fmt: skip
@@ -148,6 +151,18 @@ class LocalExecutor:
         import multiprocessing
 
         todo = list(reversed(jobs))
+        lost_tries: dict[str, list[str]] = {}
+        died = "worker process died (killed or out of memory)"
+
+        def lost_or_retry(job: AvatarJob) -> dict[str, Any] | None:
+            """A job whose worker died: queue it again (bounded), or its failed result."""
+            tries = lost_tries.setdefault(job.spec.id, [])
+            if len(tries) + 1 < POOL_ATTEMPTS:
+                tries.append(f"try {len(tries) + 1} lost: {died}")
+                todo.append(job)
+                return None
+            return {**crashed(job, died), "attempts": list(tries)}
+
         while todo:
             broken = False
             pool = ProcessPoolExecutor(
@@ -167,15 +182,21 @@ class LocalExecutor:
                     for future in done:
                         job = in_flight.pop(future)
                         try:
-                            yield future.result()
+                            result = future.result()
+                            result["attempts"] = list(lost_tries.get(job.spec.id, []))
+                            yield result
                         except BrokenProcessPool:
                             broken = True
-                            yield crashed(job, "worker process died (killed or out of memory)")
+                            failed = lost_or_retry(job)
+                            if failed is not None:
+                                yield failed
                         except Exception as err:  # noqa: BLE001 - e.g. an unpicklable result
                             yield crashed(job, f"worker error: {describe_error(err)}")
-                if broken:  # the other in-flight jobs died with the pool; the rest get a new pool
+                if broken:  # the other in-flight jobs died with the pool; they and the rest get a new pool
                     for job in in_flight.values():
-                        yield crashed(job, "worker process died (killed or out of memory)")
+                        failed = lost_or_retry(job)
+                        if failed is not None:
+                            yield failed
                     in_flight.clear()
                 finished = True
             finally:
