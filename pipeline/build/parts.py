@@ -9,7 +9,8 @@ With a model that has a part head (`pipeline.model.ganhead.GANHead.part_logits`)
 2. the skin inside each eyeball's sphere (the bulge of the scans' eyeball and the socket behind
    it, hidden by the eyeball) is cut away, and an explicit eyeball, a UV sphere with its pole on
    the gaze axis, takes its place; it is skinned rigidly to its eye joint by its part and its
-   iris is painted by the fields (`pipeline.build.fields.Eyeball`).
+   iris is painted by the fields (`pipeline.build.fields.Eyeball`); the border of the lid
+   opening is laid onto the eyeball (`close_lids`), so the lids rest on it with no dark crevice.
 
 Everything is in the model frame (canonical-with-β space), like the `Surface` it works on.
 """
@@ -134,6 +135,57 @@ def in_eye_opening(points: np.ndarray, eye: Eyeball, gap: float) -> np.ndarray:
     return inside | front
 
 
+LID_REACH_M = 0.006  # border vertices this far outside an eyeball's sphere are lid margins, metres
+LID_CLEARANCE = 1.01  # lid margins rest on the sphere at this × its radius (no z-fighting)
+
+
+def close_lids(points: np.ndarray, faces: np.ndarray, eye: Eyeball, scale: float) -> np.ndarray:
+    """Points with the lid opening's border laid onto the eyeball, so no crevice shows around it.
+
+    The opening cut in front of an eyeball leaves a border a few millimetres in front of the sphere
+    (the scans' closed lids); seen from the front that gap reads as a dark ring. Border vertices
+    within `LID_REACH_M` of the sphere move radially onto it (× `LID_CLEARANCE`), the ring of
+    vertices next to them half way, as real lids rest on the eyeball.
+
+    Args:
+        points: (V, 3) float64 vertices, model frame (not modified).
+        faces: (F, 3) int the skin's faces after the cut.
+        eye: the seated eyeball.
+        scale: model units per metre.
+
+    Returns:
+        (V, 3) float64 the moved vertices.
+    """
+    f = np.asarray(faces, np.int64)
+    if f.size == 0:
+        return points
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    border = np.unique(unique[counts == 1])
+    d = points[border] - eye.centre
+    dist = np.linalg.norm(d, axis=1)
+    near = (dist < eye.radius + LID_REACH_M * scale) & (d[:, 2] > -0.5 * eye.radius)
+    margin = border[near]
+    if margin.size == 0:
+        return points
+    out = np.array(points, dtype=np.float64, copy=True)
+
+    def onto_sphere(ids: np.ndarray, share: float) -> None:
+        v = out[ids] - eye.centre
+        length = np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+        target = eye.centre + v / length * eye.radius * LID_CLEARANCE
+        out[ids] = out[ids] + share * (target - out[ids])
+
+    on_margin = np.zeros(len(points), bool)
+    on_margin[margin] = True
+    touching = on_margin[f].any(axis=1)
+    ring = np.setdiff1d(np.unique(f[touching]), margin)
+    ring = ring[np.linalg.norm(out[ring] - eye.centre, axis=1) < eye.radius + 2 * LID_REACH_M * scale]
+    onto_sphere(margin, 1.0)
+    onto_sphere(ring, 0.5)
+    return out
+
+
 def smooth_face_labels(faces: np.ndarray, labels: np.ndarray, n_points: int, min_island: int) -> np.ndarray:
     """Face labels with islands (connected faces of one label) under ``min_island`` faces relabelled.
 
@@ -184,6 +236,8 @@ def compose_parts(surface: Surface, fields: AvatarFields) -> Surface:
     for eye in fields.eyeballs:
         keep &= ~in_eye_opening(centroids, eye, gap)
     faces = faces[keep]
+    for eye in fields.eyeballs:
+        points = close_lids(points, faces, eye, fields.frame.scale)
     used = np.unique(faces)
     vertex_labels = np.zeros(len(points), np.int64)
     vertex_labels[used] = fields.parts(points[used].astype(np.float32))

@@ -171,3 +171,33 @@ def test_part_field_learns_a_tiny_scans_parts(head, tmp_path):
     assert (predicted == held_out).mean() > 0.9
     for part in (0, 3, 4):
         assert (predicted[held_out == part] == part).mean() > 0.8, AVATAR_PARTS[part]
+
+
+def test_lid_border_is_laid_onto_the_eyeball_and_the_face_stays():
+    """A sheet 3 mm in front of an eyeball with an opening cut in it: its border moves onto the sphere."""
+    from pipeline.build.parts import LID_CLEARANCE, close_lids
+
+    scale = 6.0  # model units per metre
+    radius = 0.012 * scale
+    eye = Eyeball("left_eye", np.zeros(3), radius, 3, np.array([0.2, 0.3, 0.5]))
+    n = 41
+    xs = np.linspace(-3 * radius, 3 * radius, n)
+    gx, gy = np.meshgrid(xs, xs)
+    sheet = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, radius + 0.003 * scale)], axis=1)
+    quads = [
+        (i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)
+    ]
+    faces = np.array([f for a, b, c, d in quads for f in ((a, b, c), (a, c, d))])
+    centroid = sheet[faces].mean(axis=1)
+    faces = faces[(centroid[:, 0] / (0.7 * radius)) ** 2 + (centroid[:, 1] / (0.35 * radius)) ** 2 > 1.0]
+    moved = close_lids(sheet, faces, eye, scale)
+    dist = np.linalg.norm(moved, axis=1)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    border = np.unique(uniq[count == 1])
+    hole = border[np.abs(sheet[border, :2]).max(axis=1) < radius]  # the opening, not the sheet's outer edge
+    assert len(hole) > 10
+    np.testing.assert_allclose(dist[hole], radius * LID_CLEARANCE, rtol=1e-9)
+    far = np.linalg.norm(sheet[:, :2], axis=1) > 2.5 * radius
+    np.testing.assert_array_equal(moved[far], sheet[far])  # the rest of the face does not move
+    assert not np.shares_memory(moved, sheet)
