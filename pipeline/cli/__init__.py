@@ -6,11 +6,13 @@ errors print one line (file, field, what was expected); ``--debug`` shows the tr
 
 from __future__ import annotations
 
+import errno
+import re
 import sys
 
 import typer
 
-from pipeline.cli import animate, bench, build, config_cmd, data, head, run, sample, stages, train, validate
+from pipeline.cli import animate, bench, build, config_cmd, data, head, review, run, sample, stages, train, validate
 from pipeline.cli import eval as eval_cli
 from pipeline.cli._common import state
 from pipeline.errors import UserError, WorkFailed
@@ -41,6 +43,27 @@ app.add_typer(train.app)
 app.add_typer(sample.app)
 app.add_typer(build.app)
 app.add_typer(eval_cli.app, name="eval")
+app.add_typer(review.app)
+
+
+_WRITE_ERRNOS = (
+    errno.EACCES,
+    errno.EPERM,
+    errno.EROFS,
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.EEXIST,
+)
+_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.[A-Za-z0-9_]+\.tmp[^/]*$")
+
+
+def _destination(path: str) -> str:
+    """The file a temporary name (`pipeline.atomic`) stands for, else ``path`` itself."""
+    parent, _, name = path.rpartition("/")
+    match = _TEMP_NAME.match(name)
+    return f"{parent}/{match['name']}" if match and parent else path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,6 +76,19 @@ def main(argv: list[str] | None = None) -> int:
             raise
         typer.echo(f"error: {err.message}", err=True)
         return err.exit_code
+    except OSError as err:
+        # a file the command had to write could not be: no permission, read-only, a full disk
+        if debug or err.errno not in _WRITE_ERRNOS:
+            raise
+        where = _destination(str(err.filename)) if err.filename else "output"
+        hint = " (the disk is full)" if err.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+        typer.echo(f"error: {where}: {err.strerror}{hint}", err=True)
+        return 2
+    except MemoryError:
+        if debug:
+            raise
+        typer.echo("error: out of memory (an input asks for more memory than there is; --debug shows where)", err=True)
+        return 2
     except typer.Exit as ex:
         return int(ex.exit_code or 0)
     except (typer.Abort, KeyboardInterrupt):
