@@ -156,7 +156,7 @@ def test_bad_arguments_are_user_errors(model, tmp_path):
 
 
 def test_embedded_head_model_becomes_an_asset(tmp_path):
-    assert EMBEDDED_MODEL.is_file(), f"{EMBEDDED_MODEL} is missing (pipeline/model/build_embedded.py builds it)"
+    assert EMBEDDED_MODEL.is_file(), f"{EMBEDDED_MODEL} is missing (tools/build_embedded.py builds it)"
     model = load_head_model()
     asset = head_asset(model, tmp_path / "tex", betas_seed=0, lod_face_budgets=(2000,), texture_size=64)
     lod0 = asset.lods[0]

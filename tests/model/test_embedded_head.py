@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ import pipeline
 from pipeline.testing.tools import missing_tool
 
 NPZ = Path(pipeline.__file__).parent / "model" / "data" / "head_model.npz"
+ROOT = Path(__file__).resolve().parents[2]
 ARKIT_52 = (
     "eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft eyeWideLeft "
     "eyeBlinkRight eyeLookDownRight eyeLookInRight eyeLookOutRight eyeLookUpRight eyeSquintRight eyeWideRight "
@@ -276,7 +278,14 @@ def test_rebuild_is_byte_identical(tmp_path: Path) -> None:
 
     CI downloads the wheel (.ci/run sets ANNY_WHEEL) and fails without it; elsewhere it skips.
     """
-    from pipeline.model.build_embedded import main
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_embedded", ROOT / "tools" / "build_embedded.py")
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    sys.modules["build_embedded"] = tool  # its dataclasses look their module up
+    spec.loader.exec_module(tool)
+    main = tool.main
 
     if not os.environ.get("ANNY_WHEEL"):
         missing_tool("ANNY_WHEEL is not set: point it at `pip download --no-deps anny==0.6.2` (.ci/run does)")

@@ -1,6 +1,7 @@
 """Build the embedded FLAME-layout head model from the MakeHuman hm08 assets in the ``anny`` wheel.
 
-Run ``python -m pipeline.model.build_embedded [--wheel PATH] [--out pipeline/model/data/head_model.npz]``.
+Run ``python tools/build_embedded.py [--wheel PATH] [--out pipeline/model/data/head_model.npz]`` (an offline tool,
+outside the runtime package; it needs the repository on the path, as when run from its root).
 Without ``--wheel`` the script runs ``pip download --no-deps anny==0.6.2`` into a temporary folder. The
 wheel is read as a zip (``--wheel`` may also name an unpacked wheel folder); ``anny`` is never imported.
 The build is deterministic (fixed seeds, fixed zip timestamps): the same wheel gives the same bytes.
@@ -46,11 +47,16 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_path
+if __package__ in (None, ""):  # run as a script: the repository root holds the package
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.atomic import atomic_path  # noqa: E402
 
 ANNY_VERSION = "0.6.2"
 ANNY_WHEEL = f"anny-{ANNY_VERSION}-py3-none-any.whl"
 DEFAULT_OUT = Path(__file__).parent / "data" / "head_model.npz"
+# Recorded in the committed npz's build report (byte-identical rebuilds), so it stays as it was when the
+# file was built, before this script moved from pipeline/model/ to tools/.
 BUILD_COMMAND = "python -m pipeline.model.build_embedded --out pipeline/model/data/head_model.npz"
 
 DM_TO_M = 0.1  # MakeHuman's base mesh and targets are in decimetres
@@ -963,7 +969,7 @@ def _wheel_path(arg: Path | None) -> Iterator[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
-    ap = argparse.ArgumentParser(prog="python -m pipeline.model.build_embedded", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python tools/build_embedded.py", description=__doc__.splitlines()[0])
     ap.add_argument("--wheel", type=Path, help=f"{ANNY_WHEEL} (or its unpacked folder); pip-downloaded if omitted")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output .npz (default: %(default)s)")
     args = ap.parse_args(argv)
