@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The exact recipe of the embedded GANHead checkpoint (pipeline/model/data/ganhead_small.safetensors).
 #
-#   bash pipeline/training/recipe_embedded.sh [WORK]        (default WORK=/tmp/recipe_run)
+#   bash tools/recipe/recipe_embedded.sh [WORK]        (default WORK=/tmp/recipe_run)
 #
 # 1. synthetic dataset: 24 identities x 4 expressions (seed 0, 112 voxels per bust side, OBJ with a 512²
 #    texture so the face colours stay sharp, part labels per vertex)
@@ -22,7 +22,7 @@
 set -euo pipefail
 
 WORK="${1:-/tmp/recipe_run}"
-REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"  # tools/recipe/ → the repository root
 cd "$REPO"
 export PYTHONPATH="$REPO${PYTHONPATH:+:$PYTHONPATH}"
 mkdir -p "$WORK"
@@ -37,7 +37,7 @@ REFINE_STEPS="${REFINE_STEPS:-0}"
 PRESET="${PRESET:-anchored}"
 # Stage 1 starts from the networks of the previous embedded checkpoint (small preset; its G, D, C and
 # T, in its model frame; pipeline/training/warm_start.py); empty = from scratch.
-WARM="${WARM-pipeline/training/warm_start_small.safetensors}"
+WARM="${WARM-tools/recipe/warm_start_small.safetensors}"
 SEED=42
 BATCH=4
 THREADS="${THREADS:-2}"
