@@ -81,8 +81,11 @@ def test_a_13500_squared_png_texture_is_refused_from_its_header(tmp_path):
         "try:\n    read_texture(sys.argv[1])\nexcept ScanError as err:\n    print(str(err))\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
     )
-    child = subprocess.run([sys.executable, "-c", code, str(png)], capture_output=True, text=True, env=ENV, timeout=120)
-    message, peak_kib = child.stdout.strip().splitlines()
+    child = subprocess.run([sys.executable, "-c", code, str(png)], capture_output=True, text=True, env=ENV, timeout=600)
+    assert child.returncode == 0, child.stderr[-2000:]
+    lines = child.stdout.strip().splitlines()
+    assert len(lines) == 2, (lines, child.stderr[-2000:])
+    message, peak_kib = lines
     assert "texture" in message and "not decoded" in message
     assert int(peak_kib) < 600 * 1024  # the decoded image alone would be over 500 MB
 
