@@ -78,16 +78,18 @@ def test_a_13500_squared_png_texture_is_refused_from_its_header(tmp_path):
     code = (
         "import resource, sys\n"
         "from pipeline.data.scans import ScanError, read_texture\n"
+        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
         "try:\n    read_texture(sys.argv[1])\nexcept ScanError as err:\n    print(str(err))\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)\n"
     )
-    child = subprocess.run([sys.executable, "-c", code, str(png)], capture_output=True, text=True, env=ENV, timeout=600)
+    cmd = [sys.executable, "-c", code, str(png)]
+    child = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
     assert child.returncode == 0, child.stderr[-2000:]
     lines = child.stdout.strip().splitlines()
     assert len(lines) == 2, (lines, child.stderr[-2000:])
-    message, peak_kib = lines
+    message, growth_kib = lines
     assert "texture" in message and "not decoded" in message
-    assert int(peak_kib) < 600 * 1024  # the decoded image alone would be over 500 MB
+    assert int(growth_kib) < 100 * 1024  # decoding would add 180 MB (1 byte a pixel) before any conversion
 
 
 @pytest.mark.parametrize(
