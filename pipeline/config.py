@@ -256,7 +256,9 @@ class StagesSettings(_Section):
     )
     settings: dict[str, dict[str, Any]] = Field(
         default_factory=dict,
-        description="Settings per plug-in stage name, checked against that stage's own Settings model.",
+        description="Settings per stage name, checked against that stage's own Settings model: a plug-in "
+        "stage's settings, or fields of a built-in stage that have no config key (e.g. extract.margin, "
+        "extract.near, extract.dilation, bake.sample_at), applied over its config section.",
     )
 
     @field_validator("extra")

@@ -144,7 +144,12 @@ def plan(
     settings: dict[str, StageSettings] = {}
     for stage in graph.stages:
         try:
-            settings[stage.name] = stage.settings_from_config(config)
+            made = stage.settings_from_config(config)
+            overrides = config.stages.settings.get(stage.name)
+            if overrides and stage.settings_from_config.__func__ is not Stage.settings_from_config.__func__:
+                # a built-in reads its config section; stages.settings.<name> then sets any of its fields
+                made = stage.Settings.model_validate({**made.model_dump(), **overrides})
+            settings[stage.name] = made
         except ValidationError as err:
             _, path, message = format_validation_error("@", err).split(": ", 2)
             key = f"stages.settings.{stage.name}" + ("" if path == "<root>" else f".{path}")

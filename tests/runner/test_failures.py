@@ -152,3 +152,25 @@ def test_bad_plugin_settings_are_one_line(bad_settings, tmp_path: Path):
         run_batch(config, tmp_path / "out", registry=registry_with(ExplodeStage), source="job.yaml")
     assert err.value.message.startswith(f"job.yaml: stages.settings.{next(iter(bad_settings))}")
     assert "\n" not in err.value.message
+
+
+def test_stages_settings_reach_the_fields_of_built_in_stages():
+    """extract.margin and friends have no config key: stages.settings sets them, a wrong one is one line."""
+    from pipeline.errors import UserError
+    from pipeline.runner import StageRegistry, plan
+
+    registry = StageRegistry(entry_points=False)
+    config = tiny_config(
+        source={"mode": "sample"},
+        stages={"settings": {"extract": {"margin": 1.3, "dilation": 2}, "bake": {"sample_at": "texels"}}},
+    )
+    _, settings = plan(config, registry, "job.yaml")
+    assert settings["extract"].margin == 1.3 and settings["extract"].dilation == 2
+    assert settings["extract"].resolution == config.extract.resolution  # the config section still applies
+    assert settings["bake"].sample_at == "texels"
+    for bad, key in (({"extract": {"margin": 0.5}}, "margin"), ({"extract": {"bogus": 1}}, "bogus")):
+        with pytest.raises(UserError) as err:
+            plan(tiny_config(source={"mode": "sample"}, stages={"settings": bad}), registry, "job.yaml")
+        assert (
+            err.value.message.startswith(f"job.yaml: stages.settings.extract.{key}") and "\n" not in err.value.message
+        )
