@@ -22,7 +22,7 @@ from typing import Any
 
 import typer
 
-from pipeline.errors import UserError, WorkFailed
+from pipeline.errors import UserError
 
 app = typer.Typer(add_completion=False)
 
@@ -67,9 +67,8 @@ def build(
     workers: int | None = typer.Option(None, "--workers", help="Parallel workers (executor.workers)."),
     force: bool = typer.Option(False, "--force", help="Rebuild every stage, ignoring the cache."),
 ) -> None:
-    from pipeline.cli.run import DEFAULT_CONFIG, _Bars, _summary, apply_options, make_registry
+    from pipeline.cli.run import DEFAULT_CONFIG, apply_options, run_with_progress
     from pipeline.config import Config, load_config
-    from pipeline.runner.batch import run_batch
 
     if config_path is None and DEFAULT_CONFIG.is_file():
         config_path = DEFAULT_CONFIG
@@ -90,18 +89,4 @@ def build(
     if resolution is not None:
         options["extract.mise_start"] = min(config.extract.mise_start, resolution)
     config = apply_options(config, options)
-    bars = _Bars()
-    try:
-        result = run_batch(
-            config,
-            out,
-            registry=make_registry(),
-            force=force,
-            progress=bars,
-            source=f"ganhead build --from {source}",
-        )
-    finally:
-        bars.stop()
-    _summary(result)
-    if result.failed:
-        raise WorkFailed(f"{len(result.failed)} of {len(result.avatars)} avatars failed (see {out / 'manifest.json'})")
+    run_with_progress(config, out, force=force, source=f"ganhead build --from {source}")

@@ -144,6 +144,24 @@ class _Bars:
         self.progress.stop()
 
 
+def run_with_progress(config: Config, out: Path, *, force: bool, source: str) -> None:
+    """Run a batch job with progress bars and the summary table (`ganhead run`, `ganhead build`).
+
+    Raises:
+        WorkFailed: an avatar failed (exit 1; the others are built and the manifest says why).
+    """
+    from pipeline.runner.batch import run_batch
+
+    bars = _Bars()
+    try:
+        result = run_batch(config, out, registry=make_registry(), force=force, progress=bars, source=source)
+    finally:
+        bars.stop()
+    _summary(result)
+    if result.failed:
+        raise WorkFailed(f"{len(result.failed)} of {len(result.avatars)} avatars failed (see {out / 'manifest.json'})")
+
+
 def _summary(result: BatchResult) -> None:
     from rich.table import Table
 
@@ -205,7 +223,6 @@ def run(
     ),
 ) -> None:
     from pipeline.config import Config, load_config
-    from pipeline.runner.batch import run_batch
 
     if config_path is None and DEFAULT_CONFIG.is_file():
         config_path = DEFAULT_CONFIG
@@ -220,18 +237,5 @@ def run(
             "executor.kind": executor.value if executor is not None else None,
         },
     )
-    bars = _Bars()
-    try:
-        result = run_batch(
-            config,
-            out,
-            registry=make_registry(),
-            force=force,
-            progress=bars,
-            source=str(config_path) if config_path is not None else "built-in defaults (no ./config.yaml)",
-        )
-    finally:
-        bars.stop()
-    _summary(result)
-    if result.failed:
-        raise WorkFailed(f"{len(result.failed)} of {len(result.avatars)} avatars failed (see {out / 'manifest.json'})")
+    source = str(config_path) if config_path is not None else "built-in defaults (no ./config.yaml)"
+    run_with_progress(config, out, force=force, source=source)
