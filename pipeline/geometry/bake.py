@@ -250,6 +250,47 @@ def locate(locator: SurfaceLocator, query: np.ndarray, chunk: int = 500_000) -> 
     return SurfaceHits(np.einsum("nk,nkd->nd", bary, tri), out_f, bary)
 
 
+@dataclass(frozen=True)
+class GroupLocators:
+    """The source surface split into groups that texels may only project within (eyeballs apart).
+
+    Attributes:
+        source_group: (F_src,) int64 group of each source face.
+        locators: group → (its `SurfaceLocator`, (F_g,) int64 the source face ids it holds).
+    """
+
+    source_group: np.ndarray
+    locators: dict[int, tuple[SurfaceLocator, np.ndarray]]
+
+
+def group_locators(locator: SurfaceLocator, source_group: np.ndarray) -> GroupLocators:
+    """One locator per group of source faces (built once per surface, shared by every LOD)."""
+    group = np.asarray(source_group, dtype=np.int64)
+    out = {}
+    for g in np.unique(group):
+        ids = np.nonzero(group == g)[0]
+        out[int(g)] = (surface_locator(locator.points, locator.faces[ids]), ids)
+    return GroupLocators(group, out)
+
+
+def locate_in_groups(
+    locator: SurfaceLocator, groups: GroupLocators, query: np.ndarray, query_group: np.ndarray
+) -> SurfaceHits:
+    """`locate`, each query only onto the source faces of its own group (global face ids returned).
+
+    A query whose group has no source faces is located on the whole surface.
+    """
+    q = np.asarray(query, dtype=np.float64)
+    qg = np.asarray(query_group, dtype=np.int64)
+    points, face, bary = np.zeros_like(q), np.zeros(q.shape[0], np.int64), np.zeros_like(q)
+    for g in np.unique(qg):
+        sel = np.nonzero(qg == g)[0]
+        sub, ids = groups.locators.get(int(g), (locator, np.arange(len(locator.faces))))
+        hits = locate(sub, q[sel])
+        points[sel], face[sel], bary[sel] = hits.points, ids[hits.face], hits.bary
+    return SurfaceHits(points, face, bary)
+
+
 def _barycentric(locator: SurfaceLocator, q: np.ndarray, face: np.ndarray) -> np.ndarray:
     """(K, 3) float64 barycentrics of the projections of ``q`` into the planes of ``face``."""
     d = q - locator.points[locator.faces[face, 0]]
@@ -551,6 +592,7 @@ def bake_maps(
     padding: int = 4,
     tangent_points: np.ndarray | None = None,
     sample_spacing: float | None = None,
+    groups: tuple[GroupLocators, np.ndarray] | None = None,
 ) -> BakedMaps:
     """Bake albedo and a tangent-space normal map for one LOD.
 
@@ -574,6 +616,9 @@ def bake_maps(
             encoded tangent-space normals to the texels: the same detail when texels are finer
             than the source, at a fraction of the cost. Where that lattice would have as many
             points as the LOD has texels (small textures), the texels are projected instead.
+        groups: (`group_locators` of the source, (F,) int group of each LOD face): texels then
+            project only onto source faces of their own face's group, so an eyeball's texels
+            never read the lids around it. None: onto the whole source.
 
     Returns:
         `BakedMaps`.
@@ -594,7 +639,10 @@ def bake_maps(
     else:
         at_face, at_bary = lattice.face, lattice.bary
     on_lod = np.einsum("nk,nkd->nd", at_bary, pts[f[at_face]])
-    hits = locate(locator, on_lod)
+    if groups is None:
+        hits = locate(locator, on_lod)
+    else:
+        hits = locate_in_groups(locator, groups[0], on_lod, np.asarray(groups[1], np.int64)[at_face])
     albedo_vals = np.clip(read_field(color, locator, hits)[:, :3], 0.0, 1.0)
     detail = read_field(normal, locator, hits)[:, :3]
     n_interp = np.einsum("nk,nkd->nd", at_bary, frames.normals[at_face])

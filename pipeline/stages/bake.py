@@ -55,6 +55,7 @@ def bake_lod(
     src_normal: np.ndarray,
     padding: int,
     spacing: float | None,
+    groups: tuple[Any, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, BakedMaps]:
     """Albedo and tangent-space normal maps of one LOD, relative to its bind points' normals.
 
@@ -68,6 +69,7 @@ def bake_lod(
         src_normal: (V_src, 3) detail normals there.
         padding: chart dilation, texels (``bake.padding``).
         spacing: bake lattice spacing (model units; the extraction grid's), or None for every texel.
+        groups: (`pipeline.geometry.bake.group_locators` of the surface, (F,) group per LOD face), or None.
 
     Returns:
         (V, 3) float32 the asset's vertex normals (of ``bind``) and the `BakedMaps`.
@@ -89,6 +91,7 @@ def bake_lod(
         padding=padding,
         tangent_points=bind,
         sample_spacing=spacing,
+        groups=groups,
     )
     return normals, maps
 
@@ -108,6 +111,9 @@ def lod_facts(level: LodLevel, layout: UvLayout, maps: BakedMaps) -> dict[str, A
     }
 
 
+EYE_PARTS = ("left_eye", "right_eye")  # closed parts whose texels read only their own surface
+
+
 class BakeStage(Stage):
     """Bake albedo and tangent-space normal maps for every LOD from the full-resolution surface."""
 
@@ -122,8 +128,10 @@ class BakeStage(Stage):
         return BakeSettings(format=config.bake.format, padding=config.bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: BakeSettings, ctx: StageContext) -> dict[str, dict]:
+        import numpy as np
+
         from pipeline.build.textures import write_maps
-        from pipeline.geometry.bake import surface_locator
+        from pipeline.geometry.bake import group_locators, surface_locator
         from pipeline.runner.stage import StageFailed
         from pipeline.stages._artifacts import (
             CHUNK,
@@ -143,6 +151,11 @@ class BakeStage(Stage):
         if len(layouts) != len(lods):
             raise StageFailed(f"{len(lods)} LODs but {len(layouts)} UV atlases")
         locator = surface_locator(surface["points"], surface["faces"])
+        names = list(surface_facts.get("part_names") or ["skin"])
+        groups = None
+        if any(name in EYE_PARTS for name in names):  # eyeballs bake from themselves, the shell from the shell
+            group_of = np.array([names.index(n) + 1 if n in EYE_PARTS else 0 for n in names], np.int64)
+            by_part = group_locators(locator, group_of[np.asarray(surface["part_ids"], np.int64)])
         spacing = float(surface_facts["spacing"]) if settings.sample_at == "grid" else None
         folder = ctx.output_dir("textures")
         out = []
@@ -150,6 +163,9 @@ class BakeStage(Stage):
             fields = avatar_fields(ctx, codes)
             binds = [lod_bind_points(fields, level.points, CHUNK, rigid_joints(level)) for level in lods]
         for level, layout, bind in zip(lods, layouts, binds, strict=True):
+            if any(name in EYE_PARTS for name in names):
+                lod_group = group_of[[names.index(n) for n in level.part_names]][np.asarray(level.part_ids, np.int64)]
+                groups = (by_part, lod_group)
             _, maps = bake_lod(
                 level.points,
                 level.faces,
@@ -160,6 +176,7 @@ class BakeStage(Stage):
                 surface["normal"],
                 settings.padding,
                 spacing,
+                groups,
             )
             files = write_maps(maps, folder / "maps", level.name, settings.format)
             if settings.format == "exr":  # the asset's textures must be PNG (glTF, previews)

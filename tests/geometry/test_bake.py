@@ -132,3 +132,25 @@ def test_locate_returns_points_on_the_surface(source):
     np.testing.assert_allclose(hits.points, on, atol=1e-6)
     off = locate(locator, on * 1.01)  # slightly outside: lands back near the surface
     assert np.linalg.norm(off.points - on, axis=1).max() < 0.02
+
+
+def test_texels_of_a_grouped_face_read_only_their_own_group():
+    """An eyeball's texels read the eyeball, not the lid that lies closer to them."""
+    from pipeline.geometry.bake import bake_maps, group_locators, surface_locator
+
+    quad = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    lid = np.column_stack([quad, np.zeros(4)])  # group 0, red, at z = 0
+    eye = np.column_stack([quad, np.full(4, 0.01)])  # group 1, blue, at z = 0.01
+    source = np.vstack([lid, eye])
+    source_faces = np.vstack([faces, faces + 4])
+    colour = np.array([[1.0, 0.0, 0.0]] * 4 + [[0.0, 0.0, 1.0]] * 4)
+    up = np.tile([0.0, 0.0, 1.0], (8, 1))
+    locator = surface_locator(source, source_faces)
+    lod = np.column_stack([quad, np.full(4, 0.004)])  # an eyeball LOD face, nearer the lid
+    args = (lod, faces, up[:4], quad, faces, 16, locator, colour, up)
+    plain = bake_maps(*args, padding=0)
+    grouped = bake_maps(*args, padding=0, groups=(group_locators(locator, np.array([0, 0, 1, 1])), np.array([1, 1])))
+    inside = plain.covered
+    assert np.allclose(plain.albedo[inside], [1.0, 0.0, 0.0], atol=1e-3)  # the nearest surface: the lid
+    assert np.allclose(grouped.albedo[inside], [0.0, 0.0, 1.0], atol=1e-3)  # its own: the eyeball

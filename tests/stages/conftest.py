@@ -77,3 +77,25 @@ def tiny_fit(tiny_checkpoint: Path, tiny_scans: Path) -> Config:
         "source": {"mode": "fit", "scans": [str(scan)]},
     }
     return config_from_dict(data, "tiny_fit")
+
+
+@pytest.fixture(scope="session")
+def tiny_codes(tiny_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Config:
+    """One avatar built from a codes file (`ganhead build`) holding the tiny checkpoint's second code row."""
+    from safetensors.numpy import load_file
+
+    from pipeline.build.codes import write_codes
+
+    rows = load_file(str(tiny_checkpoint))
+
+    class Codes:
+        z_shape, z_detail, z_color = (rows[f"model/{name}.weight"][1] for name in ("z_shape", "z_detail", "z_color"))
+
+    folder = tmp_path_factory.mktemp("codes")
+    write_codes(folder / "a1" / "a1_codes.safetensors", Codes(), {"seed": 3})
+    data = {
+        **TINY_MODEL,
+        "model": {"checkpoint": str(tiny_checkpoint)},
+        "source": {"mode": "codes", "codes": [str(folder)]},
+    }
+    return config_from_dict(data, "tiny_codes")

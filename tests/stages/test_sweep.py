@@ -32,8 +32,8 @@ def _upstream(graph, name: str) -> list[str]:
 
 
 def _config_for(name: str, request: pytest.FixtureRequest) -> Config:
-    """The tiny job whose graph holds ``name``: head mode, else sample, else fit; plug-ins join head mode."""
-    for mode, fixture in (("head", "tiny"), ("sample", "tiny_sample"), ("fit", "tiny_fit")):
+    """The tiny job whose graph holds ``name``: head mode, else sample, fit or codes; plug-ins join head mode."""
+    for mode, fixture in (("head", "tiny"), ("sample", "tiny_sample"), ("fit", "tiny_fit"), ("codes", "tiny_codes")):
         if name in MODE_STAGES[mode]:
             return request.getfixturevalue(fixture)
     tiny = request.getfixturevalue("tiny")
