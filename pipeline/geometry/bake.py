@@ -541,10 +541,10 @@ def dilate(
     """
     img = np.asarray(image, dtype=np.float32)
     near, (iy, ix) = dilation_source(covered, padding) if source is None else source
-    out = np.empty_like(img)
-    out[...] = np.asarray(fill, dtype=np.float32)
-    out[near] = img[iy[near], ix[near]]
-    return out
+    flat = img.reshape(-1, img.shape[-1])
+    out = flat[(iy * img.shape[1] + ix).reshape(-1)]  # every texel copies its source (covered: itself)
+    out[~near.reshape(-1)] = np.asarray(fill, dtype=np.float32)
+    return out.reshape(img.shape)
 
 
 @dataclass
