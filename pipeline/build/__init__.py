@@ -13,14 +13,7 @@ The avatar itself is composed only by the stage graph (`pipeline.stages`, `pipel
 
 from __future__ import annotations
 
-from pipeline.build.codes import AvatarCodes, find_codes, read_codes
-from pipeline.build.fields import AvatarFields, ganhead_fields, template_fields
+from pipeline.build.codes import AvatarCodes, find_codes, read_codes, write_codes
 
-__all__ = [
-    "AvatarCodes",
-    "AvatarFields",
-    "find_codes",
-    "ganhead_fields",
-    "read_codes",
-    "template_fields",
-]
+# no eager import of `pipeline.build.fields` (torch): the codes I/O is used by torch-free commands
+__all__ = ["AvatarCodes", "find_codes", "read_codes", "write_codes"]
