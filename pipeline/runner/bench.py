@@ -76,11 +76,11 @@ def bench_run(
     Returns:
         ``avatars``, ``avatars_per_min_<k>w`` and ``seconds_<k>w`` per worker count,
         ``cpu_s_per_avatar_<k>w`` (CPU time, workers included), ``peak_rss_mib_per_worker_<k>w``
-        (the largest worker's peak resident size; measure 1 worker first, in a fresh process, for
-        its figure to be the job's alone), ``speedup_<k>w`` relative to the
-        first count and ``machine_speedup_<k>w`` (what ``k`` processes of plain Python get here
-        now), ``stage_<name>_s`` (mean over the avatars of
-        the first run) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
+        (the largest worker's peak resident size; the counts run largest first, so the in-process
+        run of 1 worker comes last and the pool's figure is its workers'), ``speedup_<k>w``
+        relative to the smallest count and ``machine_speedup_<k>w`` (what ``k`` processes of plain
+        Python get here now), ``stage_<name>_s`` (mean over the avatars of the smallest count's
+        run) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
     """
     from pipeline.runner.batch import run_batch
     from pipeline.runner.executors import LocalExecutor
@@ -93,8 +93,10 @@ def bench_run(
         "texture_size": config.bake.texture_sizes[0],
         "preview": config.preview.size,
     }
-    base = None
-    for k in workers:
+    rates: dict[int, float] = {}
+    # the pools first: a spawned worker's peak counts the parent's size when it was forked, so the
+    # parent must not have run avatars itself yet; one worker (in this process) comes last
+    for k in sorted(workers, reverse=True):
         with tempfile.TemporaryDirectory(prefix="ganhead-bench-") as tmp:
             cpu0 = _cpu_seconds()
             start = time.perf_counter()
@@ -105,15 +107,16 @@ def bench_run(
         report[f"peak_rss_mib_per_worker_{k}w"] = _peak_rss_mib(k)
         if result.failed:
             raise RuntimeError(f"bench_run: avatars failed: {result.failed}")
-        rate = 60.0 * count / seconds
+        rates[k] = 60.0 * count / seconds
         report[f"seconds_{k}w"] = round(seconds, 2)
-        report[f"avatars_per_min_{k}w"] = round(rate, 2)
-        if base is None:
-            base = rate
+        report[f"avatars_per_min_{k}w"] = round(rates[k], 2)
+        if k == min(workers):
             for name in result.graph.names:
                 times = [a["stages"][name]["seconds"] for a in result.avatars if a["stages"][name]["ran"]]
                 report[f"stage_{name}_s"] = round(statistics.fmean(times), 3) if times else None
-        else:
-            report[f"speedup_{k}w"] = round(rate / base, 2)
+    base = min(workers)
+    for k in workers:
+        if k != base:
+            report[f"speedup_{k}w"] = round(rates[k] / rates[base], 2)
             report[f"machine_speedup_{k}w"] = round(machine_speedup(k), 2)
     return report
