@@ -9,6 +9,14 @@ whose 5 joints are a node hierarchy with inverse bind matrices; a metal-free PBR
 LOD's albedo (sRGB) as ``baseColorTexture`` and its tangent-space normal map (OpenGL +Y) as
 ``normalTexture``, both embedded; optionally one animation (joint rotations + morph weights).
 
+Textures are files beside the glb by default (``images[].uri`` = ``textures/<id>_<lod>_<role>.png``,
+the very files the USD asset uses, so a delivery stores each map once); ``embed_textures=True``
+writes a self-contained glb instead. Samplers clamp at the atlas border like the USD material.
+A constant normal map is left out (the material's ``extras.normalMap`` says ``flat``).
+Before writing, the LOD is cleaned like the USD file's (`exporters.mesh_clean`), each part gets the
+area-weighted normals of its own faces, and morph targets keep only the points they move by at
+least ``min_offset`` (`exporters.sparse_shapes`; stated in ``asset.extras.ganhead``).
+
 The asset frame (metres, Y up, face towards +Z) is glTF's frame, so points are written as they
 are. Vertices are split where a point has several UVs (UV seams); the split copies carry the
 point's skin weights and blendshape offsets. Written with numpy and the standard library only
@@ -33,6 +41,9 @@ from exporters.gltf_morphs import (
     source_weights,
     target_weights,
 )
+from exporters.mesh_clean import clean_lod, export_parts, open_reason
+from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M, drop_small_offsets
+from exporters.textures import is_flat_normal_map, texture_file_name, write_texture_once
 from pipeline import __version__
 from pipeline.asset import (
     AvatarAsset,
@@ -41,7 +52,6 @@ from pipeline.asset import (
     part_material_name,
     part_prim_name,
     restrict_to_part,
-    split_parts,
 )
 from pipeline.errors import UserError
 from pipeline.geometry.attributes import vertex_normals
@@ -52,6 +62,7 @@ MATERIAL_NAME = "Skin"
 ANIMATION_NAME = "Anim"
 _LINEAR = 9729
 _LINEAR_MIPMAP_LINEAR = 9987
+_CLAMP_TO_EDGE = 33071
 
 
 class FlameMotion(Protocol):
@@ -76,6 +87,8 @@ def export_glb(
     lod: str = "lod0",
     blendshape_weights: str = "split",
     animation: FlameMotion | None = None,
+    embed_textures: bool = False,
+    min_offset: float = DEFAULT_MIN_OFFSET_M,
 ) -> Path:
     """Write one LOD of ``asset`` as a glTF 2.0 binary.
 
@@ -90,6 +103,9 @@ def export_glb(
         animation: optional sequence with ``pose`` (T, 15) radians, ``expression`` (T, 50) and
             ``fps``; written as one animation ``Anim`` of joint rotations and morph weights,
             keyed at ``t / fps`` seconds.
+        embed_textures: store the maps inside the glb (self-contained) instead of referencing
+            ``textures/<id>_<lod>_<role>.png`` beside it (written there when missing or different).
+        min_offset: metres; morph-target offsets shorter than this are left out.
 
     Returns:
         The written path.
@@ -101,15 +117,18 @@ def export_glb(
     path = Path(path)
     if path.suffix.lower() != ".glb":
         raise UserError(f"{path}: expected a file name ending in .glb")
+    if not min_offset >= 0:
+        raise UserError(f"min_offset: expected a non-negative length in metres, got {min_offset!r}")
     mesh = _select_lod(asset, lod)
     skel = asset.skeleton
     _check_mesh(asset.asset_id, mesh, len(skel.joint_names))
+    mesh = clean_lod(mesh)
     sequence = _read_sequence(animation) if animation is not None else None
     curves = source_weights(mesh.blendshapes, sequence[0], sequence[1]) if sequence is not None else None
-    targets = plan_targets(mesh.blendshapes, blendshape_weights, asset.rig_maps, curves)
+    targets = drop_small_offsets(plan_targets(mesh.blendshapes, blendshape_weights, asset.rig_maps, curves), min_offset)
 
     gb = GlbBuilder(generator=f"ganhead-pipeline {__version__}")
-    gb.gltf["asset"]["extras"] = _asset_extras(asset, mesh.name, blendshape_weights)
+    gb.gltf["asset"]["extras"] = _asset_extras(asset, mesh.name, blendshape_weights, min_offset)
     joint_nodes = _joint_nodes(gb, skel)
     roots = [joint_nodes[j] for j in range(len(joint_nodes)) if int(skel.parents[j]) < 0]
     ibm = np.linalg.inv(np.asarray(skel.bind_transforms, dtype=np.float64)).astype(np.float32)
@@ -124,15 +143,19 @@ def export_glb(
     )
     materials: dict[str, int | None] = {}
     images: dict[str, int] = {}
+    texture_dir = None if embed_textures else path.parent
     mesh_nodes: list[tuple[int, list[MorphTarget]]] = []
-    for piece in split_parts(mesh):
+    for piece in export_parts(mesh):
         part_targets = restrict_to_part(targets, mesh, piece)
         look = part_material_name(piece.part)
         if look not in materials:
-            materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images)
+            materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images, texture_dir)
         name = part_prim_name(piece.part)
         gltf_mesh = _part_mesh(gb, piece.mesh, part_targets, materials[look], name, blendshape_weights)
         gltf_mesh["extras"] = {**gltf_mesh.get("extras", {}), "part": piece.part}
+        reason = open_reason(mesh, piece, (asset.metadata.get("open_parts") or {}).get(piece.part))
+        if reason is not None:
+            gltf_mesh["extras"]["openReason"] = reason
         node = gb.add("nodes", {"name": name, "mesh": gb.add("meshes", gltf_mesh), "skin": skin})
         mesh_nodes.append((node, part_targets))
     gb.add("scenes", {"name": asset.asset_id, "nodes": [n for n, _ in mesh_nodes] + roots})
@@ -318,11 +341,21 @@ def _image_mime(path: Path, role: str, where: str) -> str:
 
 
 def _material(
-    gb: GlbBuilder, mesh: LodMesh, asset_id: str, name: str = MATERIAL_NAME, shared: dict[str, int] | None = None
+    gb: GlbBuilder,
+    mesh: LodMesh,
+    asset_id: str,
+    name: str = MATERIAL_NAME,
+    shared: dict[str, int] | None = None,
+    texture_dir: Path | None = None,
 ) -> int | None:
-    """A PBR material with the LOD's textures; ``shared`` (role:file → texture) embeds each image once."""
+    """A PBR material with the LOD's textures; ``shared`` (role:file → texture) adds each image once.
+
+    With ``texture_dir`` the images are files in ``texture_dir/textures`` referenced by relative
+    ``uri``; without it they are embedded in the binary buffer.
+    """
     where = f"asset {asset_id} {mesh.name}"
     textures = {}
+    flat_normal = False
     shared = {} if shared is None else shared
     for role in ("albedo", "normal"):
         file = mesh.textures.get(role)
@@ -332,12 +365,28 @@ def _material(
         key = f"{role}:{file}"
         if key not in shared:
             mime = _image_mime(file, role, where)
-            image = gb.add(
-                "images",
-                {"name": f"{mesh.name}_{role}", "mimeType": mime, "bufferView": gb.buffer_view(file.read_bytes())},
-            )
+            if role == "normal" and is_flat_normal_map(file):
+                flat_normal = True
+                continue
+            image_name = f"{mesh.name}_{role}"
+            if texture_dir is None:
+                image = gb.add(
+                    "images", {"name": image_name, "mimeType": mime, "bufferView": gb.buffer_view(file.read_bytes())}
+                )
+            else:
+                rel = f"textures/{texture_file_name(asset_id, mesh.name, role, file.suffix.lower())}"
+                write_texture_once(file, texture_dir / rel, "sRGB" if role == "albedo" else "raw")
+                image = gb.add("images", {"name": image_name, "mimeType": mime, "uri": rel})
             if "samplers" not in gb.gltf:
-                gb.add("samplers", {"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR})
+                gb.add(
+                    "samplers",
+                    {
+                        "magFilter": _LINEAR,
+                        "minFilter": _LINEAR_MIPMAP_LINEAR,
+                        "wrapS": _CLAMP_TO_EDGE,
+                        "wrapT": _CLAMP_TO_EDGE,
+                    },
+                )
             shared[key] = gb.add("textures", {"sampler": 0, "source": image})
         textures[role] = shared[key]
     if not textures:
@@ -348,6 +397,9 @@ def _material(
         pbr["baseColorTexture"] = {"index": textures["albedo"]}
     if "normal" in textures:
         material["normalTexture"] = {"index": textures["normal"]}
+        material["extras"] = {"normalMap": "texture"}
+    elif flat_normal:
+        material["extras"] = {"normalMap": "flat"}
     return gb.add("materials", material)
 
 
@@ -401,12 +453,14 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def _asset_extras(asset: AvatarAsset, lod: str, mode: str) -> dict[str, Any]:
+def _asset_extras(asset: AvatarAsset, lod: str, mode: str, min_offset: float) -> dict[str, Any]:
     return {
         "ganhead": {
             "assetId": asset.asset_id,
             "lod": lod,
+            "lods": [m.name for m in asset.lods],
             "blendshapeWeightMode": mode,
+            "blendshapeMinOffset": float(min_offset),
             "contentHash": asset.content_hash(),
             "metadata": _jsonable(asset.metadata),
         }

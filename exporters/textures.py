@@ -1,8 +1,10 @@
 """Copy and convert texture maps with OpenImageIO, written atomically.
 
 The default deliverable is an 8-bit PNG (what usdz, ARKit and glTF consumers read); 16-bit PNG
-and EXR are available for plain USD. Pixels are copied as stored (no colour conversion): the
-colour space is declared by the consumer (USD ``sourceColorSpace``), not by the file.
+and EXR are available for plain USD. Pixels are copied as stored (no colour conversion). The file
+says what its pixels are: colour maps carry PNG's sRGB chunk, data maps (normal maps) are written
+as raw data with no sRGB, gAMA or cHRM chunk, so no tool treats them as colour; the material
+declares the same (USD ``sourceColorSpace``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,21 @@ from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 _FORMATS = {8: oiio.UINT8, 16: oiio.UINT16}
+COLOR_SPACES = ("sRGB", "raw")
+_OIIO_COLOR_SPACE = {"sRGB": "sRGB", "raw": "Raw"}  # "Raw": OpenImageIO writes no colour chunks
+FLAT_TOLERANCE = 1.0 / 255.0  # a normal map whose pixels all lie this close to one value is flat
+
+
+def texture_file_name(asset_id: str, lod: str, role: str, suffix: str = ".png") -> str:
+    """``<asset_id>_<lod>_<role>.png``: unique across a crowd flattened into one folder."""
+    return f"{asset_id}_{lod}_{role}{suffix}"
+
+
+def is_flat_normal_map(path: Path) -> bool:
+    """True when every pixel of the map is the same normal (within `FLAT_TOLERANCE`): it adds nothing."""
+    pixels = read_image(Path(path))
+    rgb = pixels[..., :3].reshape(-1, min(pixels.shape[-1], 3))
+    return bool(np.all(np.ptp(rgb, axis=0) <= FLAT_TOLERANCE))
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -40,18 +57,21 @@ def read_image(path: Path) -> np.ndarray:
     return pixels[..., None] if pixels.ndim == 2 else pixels
 
 
-def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8) -> Path:
+def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: str = "sRGB") -> Path:
     """Write pixels atomically (temporary name in the same folder, then rename).
 
     Args:
         pixels: (H, W, C) float in [0, 1] (clipped for integer files), row 0 at the top.
         dst: target file; the extension picks the format (``.png``, ``.exr``, ``.tif`` …).
         bit_depth: 8 or 16 for integer formats; ignored for ``.exr`` (half float).
+        color_space: ``sRGB`` (colour) or ``raw`` (data such as normal maps: no colour chunks).
 
     Returns:
         ``dst``.
     """
     dst = Path(dst)
+    if color_space not in COLOR_SPACES:
+        raise UserError(f"{dst}: color_space: expected one of {COLOR_SPACES}, got {color_space!r}")
     dst.parent.mkdir(parents=True, exist_ok=True)
     data = np.asarray(pixels, dtype=np.float32)
     if data.ndim == 2:
@@ -70,6 +90,7 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8) -> Path:
         if out is None:
             raise UserError(f"{dst}: no image writer for {dst.suffix!r} ({oiio.geterror()})")
         spec = oiio.ImageSpec(width, height, channels, fmt)
+        spec.attribute("oiio:ColorSpace", _OIIO_COLOR_SPACE[color_space])
         if dst.suffix.lower() == ".exr":
             spec.attribute("compression", "zip")
         if not out.open(str(tmp), spec) or not out.write_image(buf):
@@ -80,13 +101,14 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8) -> Path:
     return dst
 
 
-def copy_texture(src: Path, dst: Path, bit_depth: int = 8) -> Path:
+def copy_texture(src: Path, dst: Path, bit_depth: int = 8, color_space: str = "sRGB") -> Path:
     """Read ``src`` with OpenImageIO and write it as ``dst`` (default 8-bit PNG).
 
     Args:
         src: the source texture file.
         dst: target file; its extension picks the format.
         bit_depth: 8 or 16 for integer formats.
+        color_space: ``sRGB`` or ``raw`` (see `write_image`).
 
     Returns:
         ``dst``.
@@ -94,4 +116,24 @@ def copy_texture(src: Path, dst: Path, bit_depth: int = 8) -> Path:
     src = Path(src)
     if not src.is_file():
         raise UserError(f"{src}: texture file not found")
-    return write_image(read_image(src), dst, bit_depth)
+    return write_image(read_image(src), dst, bit_depth, color_space)
+
+
+def _has_srgb_chunk(path: Path) -> bool:
+    head = Path(path).read_bytes()[:256]
+    return head.startswith(b"\x89PNG") and b"sRGB" in head
+
+
+def write_texture_once(src: Path, dst: Path, color_space: str = "sRGB") -> Path:
+    """`copy_texture` as an 8-bit PNG, unless ``dst`` already holds exactly these pixels in this colour space.
+
+    The USD and glTF exporters both reference ``textures/<id>_<lod>_<role>.png``; whichever runs
+    second finds the file written and keeps it, so a delivery stores each map once.
+    """
+    src, dst = Path(src), Path(dst)
+    if dst.is_file() and dst.suffix.lower() == ".png" and _has_srgb_chunk(dst) == (color_space == "sRGB"):
+        want = np.round(np.clip(read_image(src), 0.0, 1.0) * 255.0)
+        have = np.round(read_image(dst) * 255.0)
+        if want.shape == have.shape and np.array_equal(want, have):
+            return dst
+    return copy_texture(src, dst, color_space=color_space)

@@ -201,13 +201,33 @@ class UsdExportSettings(_Section):
         "(DCC-safe); "
         "signed: one shape with signed weights.",
     )
+    up_axis: Literal["Y", "Z"] = Field(
+        "Y",
+        description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
+        "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
+    )
 
 
 class ExportSettings(_Section):
     """Asset files to write."""
 
     usd: UsdExportSettings = Field(default_factory=UsdExportSettings, description="USD output.")
-    gltf: bool = Field(True, description="Also write a glTF 2.0 binary (.glb) for engines.")
+    gltf: bool = Field(
+        True, description="Also write glTF 2.0 binaries for engines: <id>.glb (lod0) and <id>_lod1.glb ... per LOD."
+    )
+    gltf_embed_textures: bool = Field(
+        False,
+        description="Store the maps inside every glb (self-contained files) instead of referencing the "
+        "textures/ files the USD asset uses (each map then stored once per delivery).",
+    )
+    blendshape_min_offset_mm: float = Field(
+        0.05,
+        ge=0.0,
+        le=10.0,
+        description="Sparse blendshapes: a point is written in a shape only if it moves at least this much (mm) "
+        "at weight 1; stated in every file (ganhead:blendshapeMinOffset, asset.extras.ganhead) and checked by "
+        "ganhead validate. 0 keeps every non-zero offset.",
+    )
 
 
 class PreviewSettings(_Section):

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M
+
 # metadata registers the GanheadAvatarAPI plugin on import, before anything below can open a stage
 from exporters.usd import metadata  # noqa: F401
 from exporters.usd.stage import build_stage, write_asset
@@ -24,6 +26,8 @@ def export_usd(
     blendshape_weights: str = "split",
     animation: FlameSequence | None = None,
     fmt: str | None = None,
+    up_axis: str = "Y",
+    min_offset: float = DEFAULT_MIN_OFFSET_M,
 ) -> Path:
     """Write ``asset`` as a USD file with its textures in ``<folder>/textures/``.
 
@@ -36,8 +40,12 @@ def export_usd(
         animation: a FLAME sequence to write as ``/<AssetId>/Skel/Anim``; split scales are
             chosen so that its weights stay in [0, 1].
         fmt: ``usdc``, ``usda`` or ``usdz``; None picks it from the extension.
+        up_axis: ``Y`` (default, the asset frame) or ``Z`` (Omniverse, Isaac Sim): points, normals,
+            blendshapes and the skeleton are rotated +90° about X (`exporters.usd.up_axis`).
+        min_offset: metres (default 0.05 mm); blendshape offsets shorter than this at file weight 1
+            are left out, and the bound is stated as ``ganhead:blendshapeMinOffset``.
 
     Returns:
         the written file.
     """
-    return write_asset(asset, Path(path), blendshape_weights, animation, fmt)
+    return write_asset(asset, Path(path), blendshape_weights, animation, fmt, up_axis, min_offset)

@@ -1,4 +1,8 @@
-"""The UsdPreviewSurface skin material: albedo (sRGB) and tangent-space normal map (raw, 2·x − 1)."""
+"""The UsdPreviewSurface skin material: albedo (sRGB) and tangent-space normal map (raw, 2·x − 1).
+
+Textures clamp at the atlas border (``wrapS``/``wrapT`` = ``clamp``), as the glTF sampler does
+(``CLAMP_TO_EDGE``, `exporters.gltf`), so both files sample the same texels.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,8 @@ from pxr import Gf, Sdf, Usd, UsdShade
 # PNG normal maps are 8/16-bit unsigned: map [0, 1] to [-1, 1] (UsdPreviewSurface convention).
 NORMAL_SCALE = Gf.Vec4f(2.0, 2.0, 2.0, 1.0)
 NORMAL_BIAS = Gf.Vec4f(-1.0, -1.0, -1.0, 0.0)
+WRAP = "clamp"
+NORMAL_MAP_ATTR = "ganhead:normalMap"  # on the Material: "texture", or "flat" when a constant map was left out
 
 
 def _texture(
@@ -16,13 +22,15 @@ def _texture(
     tex.CreateIdAttr("UsdUVTexture")
     tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(file))
     tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(color_space)
-    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("clamp")
-    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("clamp")
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(WRAP)
+    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(WRAP)
     tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st)
     return tex
 
 
-def define_skin_material(stage: Usd.Stage, path: Sdf.Path, albedo: str | None, normal: str | None) -> UsdShade.Material:
+def define_skin_material(
+    stage: Usd.Stage, path: Sdf.Path, albedo: str | None, normal: str | None, flat_normal: bool = False
+) -> UsdShade.Material:
     """Define the Material with a UsdPreviewSurface fed by the two textures.
 
     Args:
@@ -30,6 +38,8 @@ def define_skin_material(stage: Usd.Stage, path: Sdf.Path, albedo: str | None, n
         path: prim path, e.g. ``/<AssetId>/Looks/Skin``.
         albedo: asset path of the albedo texture relative to the layer (``./textures/…``), or None.
         normal: asset path of the tangent-space normal map (OpenGL +Y, 8-bit PNG), or None.
+        flat_normal: the LOD's normal map was constant and left out; ``ganhead:normalMap`` says
+            ``flat`` (shade with the mesh normals) instead of ``texture``.
 
     Returns:
         the Material, with ``inputs:frame:stPrimvarName = "st"``.
@@ -60,6 +70,10 @@ def define_skin_material(stage: Usd.Stage, path: Sdf.Path, albedo: str | None, n
         tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(NORMAL_BIAS)
         rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
         surface.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(rgb)
+    if normal is not None or flat_normal:
+        material.GetPrim().CreateAttribute(NORMAL_MAP_ATTR, Sdf.ValueTypeNames.Token, custom=True).Set(
+            "texture" if normal is not None else "flat"
+        )
     return material
 
 

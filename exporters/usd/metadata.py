@@ -1,6 +1,13 @@
-"""Avatar metadata on the SkelRoot through the codeless applied API schema ``GanheadAvatarAPI``.
+"""Avatar metadata on the SkelRoot: ``ganhead:*`` custom attributes, declared in ``customData``.
 
-The schema (``plugInfo.json`` + ``generatedSchema.usda``) lives in ``schemas/usd/`` (the source of
+The attributes are plain custom attributes (``custom uniform``), so any tool reads them without
+our plugin; the root's ``customData["ganhead"]`` names the metadata version and lists them
+(``{"metadata": "ganhead-avatar/2", "attributes": [...]}``, `docs/usd-gltf.md`). Files before
+version 2 also put ``GanheadAvatarAPI`` in ``apiSchemas``; that schema is known only where this
+package registered it, so a studio's tools saw an unregistered schema and an empty
+``GetAppliedSchemas()``: it is no longer applied.
+
+The codeless schema (``plugInfo.json`` + ``generatedSchema.usda``) lives in ``schemas/usd/`` (the source of
 truth) and ships as package data in ``exporters/usd/schema/``. usd-core only learns a codeless
 schema if its plugin is registered **before the schema registry is first used** (defining a
 prim or querying ``Usd.SchemaRegistry`` does that), so this module registers it on import and
@@ -37,7 +44,10 @@ ATTRIBUTES: dict[str, tuple[Sdf.ValueTypeName, str | None]] = {
     "ganhead:arkitNames": (Sdf.ValueTypeNames.TokenArray, None),
     "ganhead:arkitToExpression": (Sdf.ValueTypeNames.FloatArray, None),
     "ganhead:arkitToPose": (Sdf.ValueTypeNames.FloatArray, None),
+    "ganhead:blendshapeMinOffset": (Sdf.ValueTypeNames.Float, None),
 }
+METADATA_VERSION = "ganhead-avatar/2"
+MIN_OFFSET_ATTR = "ganhead:blendshapeMinOffset"  # metres: no written blendshape offset is shorter
 
 _registered: bool | None = None
 
@@ -91,8 +101,9 @@ def write_avatar_metadata(
     metadata: Mapping[str, Any],
     weight_mode: str,
     rig_maps: RigMaps | None = None,
+    min_offset: float | None = None,
 ) -> None:
-    """Apply ``GanheadAvatarAPI`` to ``prim`` and author the avatar facts.
+    """Author the avatar facts on ``prim`` as ``ganhead:*`` custom attributes, listed in its customData.
 
     Args:
         prim: the asset's SkelRoot.
@@ -101,20 +112,22 @@ def write_avatar_metadata(
             optional lod_face_budgets); keys that are absent are not authored.
         weight_mode: ``split`` or ``signed``.
         rig_maps: ARKit → (ψ, θ) maps, authored row-major when given.
+        min_offset: the sparse-blendshape bound in metres (`exporters.sparse_shapes`), when given.
     """
     if weight_mode not in WEIGHT_MODES:
         raise UserError(f"asset {asset_id}: blendshape_weights: expected one of {WEIGHT_MODES}, got {weight_mode!r}")
-    prim.AddAppliedSchema(SCHEMA_NAME)
     for name, (type_name, key) in ATTRIBUTES.items():
         if key is None or metadata.get(key) is None:
             continue
         value = _metadata_value(asset_id, key, metadata[key], type_name)
-        prim.CreateAttribute(name, type_name, custom=False, variability=Sdf.VariabilityUniform).Set(value)
+        prim.CreateAttribute(name, type_name, custom=True, variability=Sdf.VariabilityUniform).Set(value)
 
     def create(name: str) -> Usd.Attribute:
-        return prim.CreateAttribute(name, ATTRIBUTES[name][0], custom=False, variability=Sdf.VariabilityUniform)
+        return prim.CreateAttribute(name, ATTRIBUTES[name][0], custom=True, variability=Sdf.VariabilityUniform)
 
     create("ganhead:blendshapeWeightMode").Set(weight_mode)
+    if min_offset is not None:
+        create(MIN_OFFSET_ATTR).Set(float(min_offset))
     if rig_maps is not None:
         n = len(rig_maps.arkit_names)
         to_expr = np.asarray(rig_maps.arkit_to_expression, dtype=np.float32)
@@ -127,6 +140,8 @@ def write_avatar_metadata(
         create("ganhead:arkitNames").Set(Vt.TokenArray(list(rig_maps.arkit_names)))
         create("ganhead:arkitToExpression").Set(Vt.FloatArray.FromNumpy(to_expr.reshape(-1)))
         create("ganhead:arkitToPose").Set(Vt.FloatArray.FromNumpy(to_pose.reshape(-1)))
+    authored = [n for n in ATTRIBUTES if prim.GetAttribute(n).HasAuthoredValue()]
+    prim.SetCustomDataByKey("ganhead", {"metadata": METADATA_VERSION, "attributes": Vt.StringArray(authored)})
 
 
 def read_avatar_metadata(prim: Usd.Prim) -> dict[str, Any]:

@@ -12,28 +12,39 @@ Layout (the contract with ``ganhead validate`` and the DCC importers)::
       /Looks/Skin              Material: UsdPreviewSurface + albedo + normal textures; Looks/Eyes,
                                Looks/Hair, Looks/Clothing for the other parts (the LOD's shared atlas)
 
-Textures are written next to the layer as ``textures/<lod>_<role>.png`` and referenced as
-``./textures/<lod>_<role>.png``.
+Before writing, every LOD is cleaned for third-party validators (`exporters.mesh_clean`), each
+part gets the area-weighted normals of its own faces, blendshapes keep only the points they move
+by at least ``min_offset`` (`exporters.sparse_shapes`), and the asset is turned to ``up_axis``
+(`exporters.usd.up_axis`). The root carries ``extentsHint`` (lod0's box) through GeomModelAPI.
+
+Textures are written next to the layer as ``textures/<AssetId>_<lod>_<role>.png`` (named after the
+avatar, so a crowd's textures can share one folder) and referenced as ``./textures/…``; albedo
+is sRGB, the normal map raw data (no sRGB chunk); a constant (flat) normal map is not written
+(`exporters.textures.is_flat_normal_map`) and the material says so in ``ganhead:normalMap``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Vt
 
-from exporters.textures import copy_texture
+from exporters.mesh_clean import clean_lod, export_parts, open_reason
+from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M, drop_small_offsets
+from exporters.textures import is_flat_normal_map, texture_file_name, write_texture_once
 from exporters.usd import anim as usd_anim
 from exporters.usd import metadata
 from exporters.usd.blendshape_split import WEIGHT_MODES, ExportShape, export_shapes, split_scales
 from exporters.usd.lod_variants import author_lod_variants
 from exporters.usd.material import bind_material, define_skin_material
 from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
+from exporters.usd.up_axis import UP_AXES, orient
 from pipeline.animation.sequence import FlameSequence
-from pipeline.asset import AvatarAsset, LodMesh, part_material_name, part_prim_name, restrict_to_part, split_parts
+from pipeline.asset import AvatarAsset, LodMesh, part_material_name, part_prim_name, restrict_to_part
 from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
@@ -41,6 +52,7 @@ FORMATS = ("usdc", "usda", "usdz")
 TEXTURE_ROLES = ("albedo", "normal")
 ASSET_VERSION = "1"
 PART_ATTR = "ganhead:part"  # token on every part mesh: skin, left_eye, right_eye, hair, clothing
+OPEN_REASON_ATTR = "ganhead:openReason"  # string on a part mesh with boundary edges: why it is open
 
 
 def resolve_format(path: Path, fmt: str | None) -> str:
@@ -142,14 +154,15 @@ def check_asset(asset: AvatarAsset) -> None:
         _check_lod(asset.asset_id, i, lod, n_joints)
 
 
-def _write_textures(lod: LodMesh, folder: Path) -> dict[str, str]:
+def _write_textures(asset_id: str, lod: LodMesh, folder: Path) -> dict[str, str]:
+    """Copy the LOD's maps into ``folder/textures``; role → ``./textures/…`` (a flat normal map is left out)."""
     rel: dict[str, str] = {}
     for role in TEXTURE_ROLES:
         src = lod.textures.get(role)
-        if src is None:
+        if src is None or (role == "normal" and is_flat_normal_map(Path(src))):
             continue
-        name = f"{lod.name}_{role}.png"
-        copy_texture(Path(src), folder / "textures" / name)
+        name = texture_file_name(asset_id, lod.name, role)
+        write_texture_once(Path(src), folder / "textures" / name, "sRGB" if role == "albedo" else "raw")
         rel[role] = f"./textures/{name}"
     return rel
 
@@ -160,6 +173,8 @@ def build_stage(
     blendshape_weights: str = "split",
     animation: FlameSequence | None = None,
     file_name: str | None = None,
+    up_axis: str = "Y",
+    min_offset: float = DEFAULT_MIN_OFFSET_M,
 ) -> Usd.Stage:
     """Author the whole asset into an in-memory stage; textures go to ``layer_dir/textures``.
 
@@ -169,6 +184,8 @@ def build_stage(
         blendshape_weights: ``split`` (DCC-safe, default) or ``signed``.
         animation: a FLAME sequence to author as ``/<AssetId>/Skel/Anim``, or None.
         file_name: the delivered file's name, for ``assetInfo.identifier`` (default ``<AssetId>.usd``).
+        up_axis: ``Y`` (the asset frame) or ``Z`` (rotated +90° about X; Omniverse, Isaac Sim).
+        min_offset: metres; blendshape offsets shorter than this (at file weight 1) are not written.
 
     Returns:
         the stage (not yet saved).
@@ -176,9 +193,14 @@ def build_stage(
     check_asset(asset)
     if blendshape_weights not in WEIGHT_MODES:
         raise UserError(f"blendshape_weights: expected one of {WEIGHT_MODES}, got {blendshape_weights!r}")
+    if up_axis not in UP_AXES:
+        raise UserError(f"up_axis: expected one of {UP_AXES}, got {up_axis!r}")
+    if not min_offset >= 0:
+        raise UserError(f"min_offset: expected a non-negative length in metres, got {min_offset!r}")
     metadata.register_schema()
+    asset = orient(dataclasses.replace(asset, lods=[clean_lod(lod) for lod in asset.lods]), up_axis)
     stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if up_axis == "Z" else UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.LinearUnits.meters)
 
     root_path = Sdf.Path.absoluteRootPath.AppendChild(asset.asset_id)
@@ -190,7 +212,11 @@ def build_stage(
     model.SetAssetName(asset.asset_id)
     model.SetAssetIdentifier(Sdf.AssetPath(f"./{file_name or asset.asset_id + '.usd'}"))
     model.SetAssetVersion(ASSET_VERSION)
-    metadata.write_avatar_metadata(prim, asset.asset_id, asset.metadata, blendshape_weights, asset.rig_maps)
+    metadata.write_avatar_metadata(
+        prim, asset.asset_id, asset.metadata, blendshape_weights, asset.rig_maps, min_offset=min_offset
+    )
+    lo, hi = asset.lods[0].points.min(axis=0), asset.lods[0].points.max(axis=0)
+    UsdGeom.ModelAPI.Apply(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
 
     skel_path = root_path.AppendChild("Skel")
     skel = define_skeleton(stage, skel_path, asset.skeleton)
@@ -199,25 +225,32 @@ def build_stage(
     written: dict[str, list[ExportShape]] = {}
     for lod in asset.lods:
         scales = split_scales(lod.blendshapes, asset.rig_maps, anim_weights) if blendshape_weights == "split" else None
-        written[lod.name] = export_shapes(lod.blendshapes, blendshape_weights, scales)
+        written[lod.name] = drop_small_offsets(export_shapes(lod.blendshapes, blendshape_weights, scales), min_offset)
 
     def author(index: int, name: str) -> None:
         lod = asset.lods[index]
-        textures = _write_textures(lod, layer_dir)
+        textures = _write_textures(asset.asset_id, lod, layer_dir)
         geom = root_path.AppendChild("Geom")
         looks = root_path.AppendChild("Looks")
         stage.DefinePrim(geom, "Scope")
         stage.DefinePrim(looks, "Scope")
         materials: dict[str, UsdShade.Material] = {}
-        for piece in split_parts(lod):
+        for piece in export_parts(lod):
             mesh = define_mesh(stage, geom.AppendChild(part_prim_name(piece.part)), piece.mesh)
             binding = bind_skin(mesh, skel_path, piece.mesh)
             define_blendshapes(binding, restrict_to_part(written[name], lod, piece))
             mesh.GetPrim().CreateAttribute(PART_ATTR, Sdf.ValueTypeNames.Token, custom=True).Set(piece.part)
+            reason = open_reason(lod, piece, (asset.metadata.get("open_parts") or {}).get(piece.part))
+            if reason is not None:
+                mesh.GetPrim().CreateAttribute(OPEN_REASON_ATTR, Sdf.ValueTypeNames.String, custom=True).Set(reason)
             look = part_material_name(piece.part)
             if look not in materials:
                 materials[look] = define_skin_material(
-                    stage, looks.AppendChild(look), textures.get("albedo"), textures.get("normal")
+                    stage,
+                    looks.AppendChild(look),
+                    textures.get("albedo"),
+                    textures.get("normal"),
+                    flat_normal="normal" in lod.textures and "normal" not in textures,
                 )
             bind_material(mesh.GetPrim(), materials[look])
 
@@ -266,17 +299,19 @@ def write_asset(
     blendshape_weights: str = "split",
     animation: FlameSequence | None = None,
     fmt: str | None = None,
+    up_axis: str = "Y",
+    min_offset: float = DEFAULT_MIN_OFFSET_M,
 ) -> Path:
     """Write the asset file (and its ``textures/``); see `exporters.usd.export_usd`."""
     path = Path(path)
     fmt = resolve_format(path, fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt != "usdz":
-        stage = build_stage(asset, path.parent, blendshape_weights, animation, path.name)
+        stage = build_stage(asset, path.parent, blendshape_weights, animation, path.name, up_axis, min_offset)
         return save_stage(stage, path, fmt)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
     try:
-        stage = build_stage(asset, staging, blendshape_weights, animation, path.name)
+        stage = build_stage(asset, staging, blendshape_weights, animation, path.name, up_axis, min_offset)
         inner = save_stage(stage, staging / f"{path.stem}.usdc", "usdc")
         with atomic_path(path, suffix=".usdz") as tmp:
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(inner)), str(tmp)):

@@ -42,6 +42,8 @@ def manifest_entry(result: Mapping[str, Any]) -> dict[str, Any]:
         for role in ("usd", "glb"):
             if files_meta.get(role):
                 files[role] = f"{aid}/{files_meta[role]}"
+        if files_meta.get("glb_lods"):
+            files["glb_lods"] = [f"{aid}/{rel}" for rel in files_meta["glb_lods"]]
         if thumb_meta.get("file"):
             files["thumbnail"] = f"{aid}/{thumb_meta['file']}"
         files["textures"] = sorted(f"{aid}/{rel}" for rel in published if rel.startswith("textures/"))
@@ -61,6 +63,7 @@ def manifest_entry(result: Mapping[str, Any]) -> dict[str, Any]:
         "hashes": {f"{aid}/{rel}": digest for rel, digest in sorted(published.items())} if complete else {},
         "content_hash": files_meta.get("content_hash") or asset_meta.get("content_hash"),
         "lods": files_meta.get("lods") or asset_meta.get("lods") or [],
+        "bytes": files_meta.get("bytes") if complete else None,
         "timings": {name: s["seconds"] for name, s in result.get("stages", {}).items()},
         "stages": {
             name: {"key": s["key"], "cached": s["cached"], "ran": s["ran"], "seconds": s["seconds"]}

@@ -1,9 +1,13 @@
 """``export``: the avatar as production files, laid out as ``OUT/<id>/`` will hold them.
 
 ``<id>.usdc`` (or ``.usda``/``.usdz``: ``export.usd.format``) with every LOD in the ``LOD``
-variant set and ``textures/``, written by `exporters.usd.export_usd`; ``<id>.glb`` (lod0, for
-engines) by `exporters.gltf.export_glb` when ``export.gltf`` is on. Both exporters write
-byte-stable files, so the artifact hash is a content hash of what is delivered.
+variant set and ``textures/<id>_<lod>_<role>.png``, written by `exporters.usd.export_usd`; when
+``export.gltf`` is on, one glTF binary per LOD by `exporters.gltf.export_glb`: ``<id>.glb`` (lod0)
+and ``<id>_lod1.glb`` … (the glTF delivery has every LOD as its own file; MSFT_lod is not used,
+since Blender and Godot ignore it). The glbs reference the same texture files unless
+``export.gltf_embed_textures`` asks for self-contained files. Both exporters write byte-stable
+files, so the artifact hash is a content hash of what is delivered. The files meta records the
+bytes per LOD and format (`lod_bytes`), which the manifest carries.
 """
 
 from __future__ import annotations
@@ -26,14 +30,19 @@ class ExportSettings(StageSettings):
     blendshape_weights: Literal["split", "signed"] = Field(
         "split", description="Blendshape weight mode (export.usd.blendshape_weights), for USD and glTF."
     )
-    gltf: bool = Field(True, description="Also write lod0 as a glTF binary (export.gltf).")
+    gltf: bool = Field(True, description="Also write every LOD as a glTF binary (export.gltf).")
+    up_axis: Literal["Y", "Z"] = Field("Y", description="USD up axis (export.usd.up_axis).")
+    gltf_embed_textures: bool = Field(False, description="Self-contained glbs (export.gltf_embed_textures).")
+    blendshape_min_offset_mm: float = Field(
+        0.05, ge=0.0, description="Sparse-blendshape bound in mm (export.blendshape_min_offset_mm)."
+    )
 
 
 class ExportStage(Stage):
     """Write the asset as USD (UsdSkel, LOD variants, textures) and glTF binary."""
 
     name = "export"
-    version = 2
+    version = 3
     Settings = ExportSettings
     inputs = ("asset",)
     outputs = ("files",)
@@ -42,24 +51,47 @@ class ExportStage(Stage):
     @classmethod
     def settings_from_config(cls, config: Config) -> ExportSettings:
         usd = config.export.usd
-        return ExportSettings(usd_format=usd.format, blendshape_weights=usd.blendshape_weights, gltf=config.export.gltf)
+        return ExportSettings(
+            usd_format=usd.format,
+            blendshape_weights=usd.blendshape_weights,
+            gltf=config.export.gltf,
+            up_axis=usd.up_axis,
+            gltf_embed_textures=config.export.gltf_embed_textures,
+            blendshape_min_offset_mm=config.export.blendshape_min_offset_mm,
+        )
 
     def run(self, inputs: Mapping[str, Artifact], settings: ExportSettings, ctx: StageContext) -> dict[str, dict]:
         from PIL import Image
 
         from exporters.gltf import export_glb
+        from exporters.sizes import delivery_bytes, usd_lod_bytes
         from exporters.usd import export_usd
         from pipeline.runner.asset_io import load_asset
 
         asset = load_asset(inputs["asset"].path)
         folder = ctx.output_dir("files")
         aid = ctx.avatar.id
-        usd = export_usd(asset, folder / f"{aid}.{settings.usd_format}", blendshape_weights=settings.blendshape_weights)
-        glb = (
-            export_glb(asset, folder / f"{aid}.glb", blendshape_weights=settings.blendshape_weights)
-            if settings.gltf
-            else None
+        min_offset = settings.blendshape_min_offset_mm * 1e-3
+        usd = export_usd(
+            asset,
+            folder / f"{aid}.{settings.usd_format}",
+            blendshape_weights=settings.blendshape_weights,
+            up_axis=settings.up_axis,
+            min_offset=min_offset,
         )
+        glbs: dict[str, str] = {}
+        if settings.gltf:
+            for i, lod in enumerate(asset.lods):
+                glb = export_glb(
+                    asset,
+                    folder / (f"{aid}.glb" if i == 0 else f"{aid}_{lod.name}.glb"),
+                    lod=lod.name,
+                    blendshape_weights=settings.blendshape_weights,
+                    embed_textures=settings.gltf_embed_textures,
+                    min_offset=min_offset,
+                )
+                glbs[lod.name] = glb.relative_to(folder).as_posix()
+        usd_bytes = usd_lod_bytes(usd) if settings.usd_format != "usdz" else {}
         lods = []
         for lod in asset.lods:
             albedo = lod.textures.get("albedo")
@@ -67,12 +99,28 @@ class ExportStage(Stage):
             if albedo is not None:
                 with Image.open(albedo) as img:
                     size = img.size[0]
-            lods.append({"name": lod.name, "points": lod.n_points, "faces": lod.n_faces, "texture_size": size})
+            textures = sorted((folder / "textures").glob(f"{aid}_{lod.name}_*"))
+            lod_bytes = {
+                "usd": usd_bytes.get(lod.name, 0),
+                "glb": (folder / glbs[lod.name]).stat().st_size if lod.name in glbs else 0,
+                "textures": sum(t.stat().st_size for t in textures),
+            }
+            lods.append(
+                {
+                    "name": lod.name,
+                    "points": lod.n_points,
+                    "faces": lod.n_faces,
+                    "texture_size": size,
+                    "bytes": lod_bytes,
+                }
+            )
         return {
             "files": {
                 "usd": usd.relative_to(folder).as_posix(),
-                "glb": None if glb is None else glb.relative_to(folder).as_posix(),
+                "glb": glbs.get(asset.lods[0].name),
+                "glb_lods": list(glbs.values()),
                 "lods": lods,
+                "bytes": delivery_bytes(folder),
                 "content_hash": asset.content_hash(),
             }
         }

@@ -32,7 +32,7 @@ class ValidateStage(Stage):
     """Validate the exported USD and glTF files; any error stops this avatar."""
 
     name = "validate"
-    version = 2
+    version = 3
     Settings = ValidateSettings
     inputs = ("files",)
     outputs = ("report",)
@@ -46,7 +46,8 @@ class ValidateStage(Stage):
 
         files = inputs["files"]
         folder = files.path
-        paths = [folder / files.meta[role] for role in ("usd", "glb") if files.meta.get(role)]
+        glbs = files.meta.get("glb_lods") or ([files.meta["glb"]] if files.meta.get("glb") else [])
+        paths = [folder / rel for rel in [files.meta.get("usd"), *glbs] if rel]
         report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks)
         prefix = str(folder) + "/"
         issues = [

@@ -63,9 +63,13 @@ def _bump_shape(points: np.ndarray, name: str, centre, direction, radius: float,
     return BlendShape(name, offsets, idx, group)
 
 
-def _write_texture(path: Path, rgb: tuple[int, int, int], size: int) -> Path:
+def _write_texture(path: Path, rgb: tuple[int, int, int], size: int, ripple: bool = False) -> Path:
+    """A ``size``² PNG of one colour; ``ripple`` tilts the normals of the right half a little (a real normal map)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.new("RGB", (size, size), rgb).save(path)
+    img = Image.new("RGB", (size, size), rgb)
+    if ripple:
+        img.paste((150, 128, 245), (size // 2, 0, size, size))
+    img.save(path)
     return path
 
 
@@ -88,7 +92,7 @@ def toy_lod(name: str, subdivisions: int, texture_dir: Path, n_expression: int =
     normals = (unit / np.linalg.norm(unit, axis=1, keepdims=True)).astype(np.float32)
     textures = {
         "albedo": _write_texture(texture_dir / f"{name}_albedo.png", (200, 150, 130), 16),
-        "normal": _write_texture(texture_dir / f"{name}_normal.png", (128, 128, 255), 16),
+        "normal": _write_texture(texture_dir / f"{name}_normal.png", (128, 128, 255), 16, ripple=True),
     }
     return LodMesh(
         name=name,

@@ -6,7 +6,7 @@ Imported only when a `RuleRegistry` with built-ins is made (the rule modules loa
 
 from __future__ import annotations
 
-from pipeline.validation import rules_files, rules_gltf, rules_parts, rules_skel, rules_usd
+from pipeline.validation import rules_files, rules_gltf, rules_parts, rules_skel, rules_topology, rules_usd
 from pipeline.validation.rule_spec import Rule
 
 
@@ -25,6 +25,10 @@ def builtin_rules() -> tuple[Rule, ...]:
         rules_usd.check_st_primvar,
         rules_usd.check_uvs_in_range,
         rules_usd.check_triangle_budget,
+        rules_topology.check_indexed_primvars,
+        rules_topology.check_zero_area_faces,
+        rules_topology.check_manifold_parts,
+        rules_topology.check_normals_match_geometry,
         rules_skel.check_skeleton_joints,
         rules_skel.check_joint_influences,
         rules_skel.check_joint_indices_in_range,
@@ -34,6 +38,7 @@ def builtin_rules() -> tuple[Rule, ...]:
         rules_skel.check_blendshape_names,
         rules_skel.check_split_weights_in_range,
         rules_skel.check_probe_poses,
+        rules_topology.check_sparse_blendshapes,
         rules_parts.check_avatar_parts,
         rules_files.check_textures_resolve,
         rules_gltf.check_glb_structure,
@@ -41,4 +46,5 @@ def builtin_rules() -> tuple[Rule, ...]:
         rules_gltf.check_glb_skin,
         rules_gltf.check_glb_morph_targets,
         rules_gltf.check_glb_split_weights,
+        rules_topology.check_glb_sparse_morph_targets,
     )

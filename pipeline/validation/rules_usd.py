@@ -118,7 +118,8 @@ def check_no_tf_diagnostics(asset: UsdAsset) -> list[Issue]:
 
 @rule(
     name=STAGE_METADATA,
-    doc="The stage is Y up in metres (upAxis Y, metersPerUnit 1) and, when animated, declares its time range with "
+    doc="The stage is Y or Z up in metres (upAxis Y or Z, metersPerUnit 1) and, when animated, declares its time "
+    "range with "
     "timeCodesPerSecond equal to framesPerSecond.",
     keywords={"usd", "blender", "ci"},
     applies_to=AppliesTo.USD_STAGE,
@@ -126,9 +127,14 @@ def check_no_tf_diagnostics(asset: UsdAsset) -> list[Issue]:
 def check_stage_metadata(asset: UsdAsset) -> list[Issue]:
     stage = asset.stage
     issues: list[Issue] = []
-    if stage.HasAuthoredMetadata("upAxis") and UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.y:
+    if stage.HasAuthoredMetadata("upAxis") and UsdGeom.GetStageUpAxis(stage) not in (
+        UsdGeom.Tokens.y,
+        UsdGeom.Tokens.z,
+    ):
         issues.append(
-            asset.issue(STAGE_METADATA, "UpAxisNotY", None, f"upAxis is {UsdGeom.GetStageUpAxis(stage)}, expected Y")
+            asset.issue(
+                STAGE_METADATA, "UpAxisNotYOrZ", None, f"upAxis is {UsdGeom.GetStageUpAxis(stage)}, expected Y or Z"
+            )
         )
     if stage.HasAuthoredMetadata("metersPerUnit") and not math.isclose(
         UsdGeom.GetStageMetersPerUnit(stage), 1.0, rel_tol=1e-9
@@ -202,8 +208,9 @@ def applied_schemas(prim: Usd.Prim) -> list[str]:
 
 @rule(
     name=AVATAR_METADATA,
-    doc="The SkelRoot carries assetInfo (name, identifier, version) and the GanheadAvatarAPI "
-    "schema with source, seed or scan, latent hash, betas and model hash.",
+    doc="The SkelRoot carries assetInfo (name, identifier, version) and the ganhead:* avatar attributes "
+    "(source, seed or scan, latent hash, betas, model hash), and applies no GanheadAvatarAPI (a schema only "
+    "this package registers, which other tools cannot resolve).",
     keywords={"usd", "ci"},
     applies_to=AppliesTo.USD_STAGE,
 )
@@ -218,8 +225,16 @@ def check_avatar_metadata(asset: UsdAsset) -> list[Issue]:
         issues.append(
             asset.issue(AVATAR_METADATA, "MissingAssetInfo", root, f"assetInfo lacks {', '.join(missing_info)}")
         )
-    if AVATAR_API not in applied_schemas(root):
-        issues.append(asset.issue(AVATAR_METADATA, "MissingAvatarAPI", root, f"{AVATAR_API} is not in apiSchemas"))
+    if AVATAR_API in applied_schemas(root):
+        issues.append(
+            asset.issue(
+                AVATAR_METADATA,
+                "UnregisteredAvatarAPI",
+                root,
+                f"apiSchemas names {AVATAR_API}, which tools without ganhead's plugin cannot resolve "
+                "(GetAppliedSchemas() is empty there); the ganhead:* attributes need no schema",
+            )
+        )
     missing = [n for n in REQUIRED_METADATA if not root.GetAttribute(n).HasAuthoredValue()]
     if not any(root.GetAttribute(n).HasAuthoredValue() for n in ("ganhead:seed", "ganhead:scan")):
         missing.append("ganhead:seed or ganhead:scan")

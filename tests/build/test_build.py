@@ -106,7 +106,7 @@ def test_cli_builds_from_a_codes_folder(model, tmp_path):
     build_cli.app(args=args, standalone_mode=False)
     usd, glb = out / "avatar_a" / "avatar_a.usdc", out / "avatar_a" / "avatar_a.glb"
     assert usd.is_file() and glb.is_file()
-    assert (out / "avatar_a" / "textures" / "lod1_normal.png").is_file()
+    assert (out / "avatar_a" / "textures" / "avatar_a_lod1_normal.png").is_file()
     report = validate_paths([usd, glb])
     errors = [i.one_line() for i in report.issues if i.severity.name == "ERROR"]
     # the npz carries no seed: provenance is the one thing the validator may miss

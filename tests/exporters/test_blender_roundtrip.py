@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from exporters.gltf import export_glb
+from exporters.textures import write_image
 from exporters.usd import export_usd
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, split_parts
@@ -33,8 +34,17 @@ JAW_ANGLE = 0.3  # radians
 
 
 def build_asset(folder: Path) -> AvatarAsset:
-    """The asset under test: the embedded MakeHuman head with a random identity, two LODs."""
-    return head_asset(load_head_model(), folder / "textures", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    """The asset under test: the embedded MakeHuman head with a random identity, two LODs.
+
+    Head mode bakes flat normal maps, which the exporters leave out; this asset gets a rippled
+    one (raw PNG) so the normal-map path through Blender is tested too.
+    """
+    asset = head_asset(load_head_model(), folder / "textures", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    v = np.linspace(0.0, 2.0 * np.pi, 64)
+    ripple = np.stack(np.broadcast_arrays(0.5 + 0.1 * np.sin(v)[None, :], np.full((64, 1), 0.5), 0.98), axis=-1)
+    for lod in asset.lods:
+        lod.textures["normal"] = write_image(ripple, folder / "textures" / f"{lod.name}_ripple.png", color_space="raw")
+    return asset
 
 
 def demo_sequence(n_frames: int = 10) -> FlameSequence:
@@ -134,7 +144,7 @@ def test_animated_usd_plays_in_blender_as_the_reference_deformation(tmp_path):
     """Frame range and actions arrive, and Blender's evaluated mesh matches the pipeline's own LBS."""
     asset = build_asset(tmp_path)
     sequence = demo_sequence()
-    usd = export_usd(asset, tmp_path / "anim" / f"{asset.asset_id}.usdc", animation=sequence)
+    usd = export_usd(asset, tmp_path / "anim" / f"{asset.asset_id}.usdc", animation=sequence, min_offset=0.0)
     frames = [0, 4, 9]
     report = run_blender_check(usd, "--frames", ",".join(map(str, frames)))
     anim = report["animation"]
@@ -168,7 +178,7 @@ def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(t
     """The engine deliverable through a real glTF client (Blender's Khronos importer)."""
     asset = build_asset(tmp_path)
     sequence = demo_sequence()
-    glb = export_glb(asset, tmp_path / "glb" / f"{asset.asset_id}.glb", animation=sequence)
+    glb = export_glb(asset, tmp_path / "glb" / f"{asset.asset_id}.glb", animation=sequence, min_offset=0.0)
     frames = [0, 4, 9]
     report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
     assert {b["name"] for b in report["bones"]} == set(JOINT_NAMES)

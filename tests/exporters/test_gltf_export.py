@@ -182,10 +182,13 @@ def exported(tmp_path_factory) -> SimpleNamespace:
     files = SimpleNamespace(
         asset=asset,
         sequence=sequence,
-        static=export_glb(asset, folder / "out" / "toy.glb"),
-        animated=export_glb(asset, folder / "out" / "toy_anim.glb", animation=sequence),
-        signed=export_glb(asset, folder / "out" / "toy_signed.glb", blendshape_weights="signed", animation=sequence),
+        static=export_glb(asset, folder / "out" / "toy.glb", embed_textures=True, min_offset=0.0),
+        animated=export_glb(asset, folder / "out" / "toy_anim.glb", animation=sequence, min_offset=0.0),
+        signed=export_glb(
+            asset, folder / "out" / "toy_signed.glb", blendshape_weights="signed", animation=sequence, min_offset=0.0
+        ),
         lod1=export_glb(asset, folder / "out" / "toy_lod1.glb", lod="lod1"),
+        default=export_glb(asset, folder / "delivered" / "toy.glb"),
     )
     return files
 
@@ -371,7 +374,7 @@ def test_animation_with_rotated_rest_frames(tmp_path):
             world[j] = world[parent] @ rest[j]
     asset.skeleton = Skeleton(skel.joint_names, skel.parents, world, rest)
     seq = demo_sequence(6)
-    glb = Glb(export_glb(asset, tmp_path / "rotated.glb", animation=seq))
+    glb = Glb(export_glb(asset, tmp_path / "rotated.glb", animation=seq, min_offset=0.0))
     lod = asset.lods[0]
     src = source_points(glb, lod.points)
     for frame in range(6):
@@ -485,7 +488,7 @@ def test_write_is_atomic_and_replaces_an_old_file(exported, tmp_path):
     target.write_bytes(b"old")
     out = export_glb(exported.asset, target, lod="lod1")
     assert out == target and target.read_bytes()[:4] == b"glTF"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["head.glb"]  # no temporary left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["head.glb", "textures"]  # no temporary left behind
     again = tmp_path / "again.glb"
     export_glb(exported.asset, again, lod="lod1")
     assert again.read_bytes() == target.read_bytes()  # deterministic

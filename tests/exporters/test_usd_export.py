@@ -13,7 +13,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, UsdValidation
 
 from exporters.usd import export_usd
-from exporters.usd.metadata import SCHEMA_NAME, read_avatar_metadata, schema_available
+from exporters.usd.metadata import SCHEMA_NAME, read_avatar_metadata
 from exporters.usd.skel_eval import usdskel_points
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset_names import EXPRESSION_NAMES
@@ -133,18 +133,21 @@ def test_lod_variants_switch_the_mesh_and_all_validate(usda, asset):
         mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/toy/Geom/Head"))
         assert len(mesh.GetPointsAttr().Get()) == lod.n_points
         file = UsdShade.Shader(stage.GetPrimAtPath("/toy/Looks/Skin/albedoTex")).GetInput("file").Get()
-        assert file.path == f"./textures/{lod.name}_albedo.png" and Path(file.resolvedPath).is_file()
+        assert file.path == f"./textures/toy_{lod.name}_albedo.png" and Path(file.resolvedPath).is_file()
         assert usdchecker(stage) == []
 
 
-def test_metadata_readable_through_the_schema(usda, asset):
-    assert schema_available()
+def test_metadata_is_plain_custom_attributes_listed_in_custom_data(usda, asset):
+    """No unregistered API schema: any tool reads the ganhead:* attributes; customData lists them."""
     stage = Usd.Stage.Open(str(usda))
     root = stage.GetDefaultPrim()
-    assert root.HasAPI(SCHEMA_NAME)
-    definition = root.GetPrimDefinition()
-    assert "ganhead:betas" in definition.GetPropertyNames()
-    assert definition.GetAttributeDefinition("ganhead:seed").GetTypeName() == Sdf.ValueTypeNames.Int64
+    assert SCHEMA_NAME not in (root.GetMetadata("apiSchemas") or Sdf.TokenListOp()).GetAddedOrExplicitItems()
+    assert not root.HasAPI(SCHEMA_NAME)
+    assert root.GetAttribute("ganhead:seed").IsCustom()
+    assert root.GetAttribute("ganhead:seed").GetTypeName() == Sdf.ValueTypeNames.Int64
+    info = root.GetCustomDataByKey("ganhead")
+    assert info["metadata"] == "ganhead-avatar/2"
+    assert {"ganhead:betas", "ganhead:seed", "ganhead:blendshapeMinOffset"} <= set(info["attributes"])
     meta = read_avatar_metadata(root)
     assert meta["source"] == "toy" and meta["seed"] == 0 and meta["modelHash"] == "toy"
     assert meta["latentHash"] == "0" * 16 and meta["betas"] == [0.0] * 4
@@ -174,9 +177,9 @@ def test_formats_open_and_pass_usdchecker(asset, tmp_path, ext):
     assert usdchecker(stage, usdz=ext == "usdz") == []
     if ext == "usdz":
         names = zipfile.ZipFile(path).namelist()
-        assert names[0].endswith(".usdc") and "textures/lod0_normal.png" in names
+        assert names[0].endswith(".usdc") and "textures/toy_lod0_normal.png" in names
     else:
-        assert (tmp_path / "textures" / "lod0_albedo.png").is_file()
+        assert (tmp_path / "textures" / "toy_lod0_albedo.png").is_file()
     with pytest.raises(UserError, match="does not match"):
         export_usd(asset, tmp_path / "x.usda", fmt="usdc")
 
@@ -185,7 +188,9 @@ def test_export_is_deterministic(asset, tmp_path):
     a = export_usd(asset, tmp_path / "a" / "toy.usda")
     b = export_usd(asset, tmp_path / "b" / "toy.usda")
     assert a.read_bytes() == b.read_bytes()
-    assert filecmp.cmp(tmp_path / "a/textures/lod1_albedo.png", tmp_path / "b/textures/lod1_albedo.png", shallow=False)
+    assert filecmp.cmp(
+        tmp_path / "a/textures/toy_lod1_albedo.png", tmp_path / "b/textures/toy_lod1_albedo.png", shallow=False
+    )
 
 
 @pytest.mark.parametrize("mode", ["split", "signed"])
@@ -199,7 +204,7 @@ def test_usdskel_skinning_equals_numpy_lbs(asset, tmp_path, mode):
     pose[3] = 0.0  # one expression-only frame
     pose[3, 6] = 0.4  # … with the jaw open
     seq = FlameSequence(pose, expr, 24.0)
-    path = export_usd(asset, tmp_path / "anim.usdc", blendshape_weights=mode, animation=seq)
+    path = export_usd(asset, tmp_path / "anim.usdc", blendshape_weights=mode, animation=seq, min_offset=0.0)
     stage = Usd.Stage.Open(str(path))
     assert stage.GetStartTimeCode() == 1 and stage.GetEndTimeCode() == frames
     assert stage.GetTimeCodesPerSecond() == 24

@@ -36,10 +36,12 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
         aid = a["id"]
         assert a["status"] == "ok" and a["error"] is None and a["validation"]["passed"] is True
         assert a["files"]["usd"] == f"{aid}/{aid}.usdc" and a["files"]["glb"] == f"{aid}/{aid}.glb"
+        assert a["files"]["glb_lods"] == [f"{aid}/{aid}.glb", f"{aid}/{aid}_lod1.glb", f"{aid}/{aid}_lod2.glb"]
         assert a["files"]["thumbnail"] == f"{aid}/{aid}_thumb.png"
-        assert {f"{aid}/textures/lod{i}_{r}.png" for i in range(3) for r in ("albedo", "normal")} == set(
-            a["files"]["textures"]
-        )
+        # head mode's normal maps are flat (one colour): left out, the materials say so
+        assert {f"{aid}/textures/{aid}_lod{i}_albedo.png" for i in range(3)} == set(a["files"]["textures"])
+        assert a["bytes"]["total"] == sum(a["bytes"][k] for k in ("usd", "glb", "textures")) > 0
+        assert all(lod["bytes"]["glb"] > 0 and lod["bytes"]["usd"] > 0 for lod in a["lods"])
         # head mode: lod0 is the model's own mesh, then one LOD per smaller lod.faces budget
         faces = [lod["faces"] for lod in a["lods"]]
         assert len(faces) == 3 and faces[0] > 2000 and abs(faces[1] - 2000) <= 20 and abs(faces[2] - 500) <= 20
@@ -50,7 +52,7 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
     assert m["avatars"][0]["seed"] != m["avatars"][1]["seed"]
     assert m["avatars"][0]["content_hash"] != m["avatars"][1]["content_hash"]
     report = validate_paths([finished_run])  # the delivered files pass `ganhead validate`
-    assert report.passed and len(report.assets) == 4
+    assert report.passed and len(report.assets) == 8  # per avatar: the .usdc and a glb per LOD (3)
 
 
 def test_thumbnails_and_contact_sheet_show_different_heads(finished_run: Path):

@@ -114,10 +114,11 @@ def test_validate_passes_clean_files_and_refuses_broken_ones(built: dict, tmp_pa
 
     spec, files = built["spec"], built["files"]
     meta = ValidateStage().run({"files": files}, ValidateSettings(), _ctx(spec, tmp_path / "ok", built["model"]))
-    assert meta["report"]["passed"] and meta["report"]["files"] == [f"{spec.id}.usdc", f"{spec.id}.glb"]
+    glbs = [f"{spec.id}.glb"] + [f"{spec.id}_lod{i}.glb" for i in range(1, len(files.meta["lods"]))]
+    assert meta["report"]["passed"] and meta["report"]["files"] == [f"{spec.id}.usdc", *glbs]
     broken = tmp_path / "broken"
     shutil.copytree(files.path, broken)
-    (broken / "textures" / "lod1_albedo.png").unlink()
+    (broken / "textures" / f"{spec.id}_lod1_albedo.png").unlink()
     with pytest.raises(StageFailed) as err:
         ValidateStage().run(
             {"files": _artifact("files", broken, files.meta)},

@@ -49,7 +49,6 @@ def avatar_stage(animated: bool = True, lod_variants: bool = True) -> Usd.Stage:
     model = Usd.ModelAPI(root)
     model.SetKind(Kind.Tokens.component)
     model.SetAssetInfo({"name": "toy", "identifier": Sdf.AssetPath("mem.usda"), "version": "1"})
-    root.AddAppliedSchema("GanheadAvatarAPI")
     if lod_variants:
         lods = root.GetVariantSets().AddVariantSet("LOD")  # one empty variant: the geometry sits outside it
         lods.AddVariant("lod0")
@@ -62,6 +61,7 @@ def avatar_stage(animated: bool = True, lod_variants: bool = True) -> Usd.Stage:
         ("ganhead:modelHash", Sdf.ValueTypeNames.String, "toy"),
         ("ganhead:blendshapeWeightMode", Sdf.ValueTypeNames.Token, "split"),
         ("ganhead:lodFaceBudgets", Sdf.ValueTypeNames.IntArray, Vt.IntArray([100])),
+        ("ganhead:blendshapeMinOffset", Sdf.ValueTypeNames.Float, 0.0),
     ):
         root.CreateAttribute(name, type_name, custom=False).Set(value)
 
@@ -78,8 +78,14 @@ def avatar_stage(animated: bool = True, lod_variants: bool = True) -> Usd.Stage:
     mesh.CreateFaceVertexIndicesAttr(FACES)
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-    normals = POINTS - POINTS.mean(axis=0)
-    mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals / np.linalg.norm(normals, axis=1, keepdims=True)))
+    tri = POINTS.astype(np.float64)[np.asarray(FACES).reshape(-1, 3)]
+    normals = np.zeros((len(POINTS), 3))
+    for k in range(3):  # area-weighted, as the exporter writes them (ganhead:NormalsMatchGeometry)
+        np.add.at(
+            normals, np.asarray(FACES).reshape(-1, 3)[:, k], np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        )
+    normals = (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)
+    mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
     mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
     st.Set(Vt.Vec2fArray([(0.1, 0.1), (0.9, 0.1), (0.5, 0.9), (0.5, 0.5)]))

@@ -68,7 +68,7 @@ def element_size_5(stage: Usd.Stage, folder: Path) -> None:
 
 
 def missing_texture(stage: Usd.Stage, folder: Path) -> None:
-    os.unlink(folder / "textures" / "lod0_albedo.png")
+    os.unlink(folder / "textures" / "toy_lod0_albedo.png")
 
 
 def token_without_target(stage: Usd.Stage, folder: Path) -> None:
@@ -113,7 +113,7 @@ def wrong_joint_name(stage: Usd.Stage, folder: Path) -> None:
 
 
 def unreadable_texture(stage: Usd.Stage, folder: Path) -> None:
-    (folder / "textures" / "lod1_normal.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not a PNG")
+    (folder / "textures" / "toy_lod1_normal.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not a PNG")
 
 
 def nan_animation_sample(stage: Usd.Stage, folder: Path) -> None:

@@ -20,6 +20,10 @@ BUILTIN_RULES = [
     "ganhead:StPrimvarLayout",
     "ganhead:UVsInRange",
     "ganhead:TriangleBudget",
+    "ganhead:IndexedPrimvars",
+    "ganhead:ZeroAreaFaces",
+    "ganhead:ManifoldParts",
+    "ganhead:NormalsMatchGeometry",
     "ganhead:SkeletonJoints",
     "ganhead:JointInfluencesConsistent",
     "ganhead:JointIndicesInRange",
@@ -29,6 +33,7 @@ BUILTIN_RULES = [
     "ganhead:BlendShapeNames",
     "ganhead:SplitWeightsInRange",
     "ganhead:ProbePoses",
+    "ganhead:SparseBlendshapes",
     "ganhead:AvatarParts",
     "ganhead:TexturesResolve",
     "ganhead:GlbStructure",
@@ -36,6 +41,7 @@ BUILTIN_RULES = [
     "ganhead:GlbSkin",
     "ganhead:GlbMorphTargets",
     "ganhead:GlbSplitWeightsInRange",
+    "ganhead:GlbSparseMorphTargets",
 ]
 
 

@@ -91,8 +91,10 @@ def test_no_tf_diagnostics_reports_warnings_while_skinning(stage: Usd.Stage) -> 
 
 
 def test_stage_metadata(stage: Usd.Stage) -> None:
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    assert found(ru.check_stage_metadata, stage) == [("ganhead:StageMetadata.UpAxisNotY", E, "")]
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)  # Omniverse / Isaac Sim assets (export.usd.up_axis: Z)
+    assert found(ru.check_stage_metadata, stage) == []
+    stage.SetMetadata("upAxis", "X")  # not an axis USD allows
+    assert found(ru.check_stage_metadata, stage) == [("ganhead:StageMetadata.UpAxisNotYOrZ", E, "")]
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
     assert found(ru.check_stage_metadata, stage) == [("ganhead:StageMetadata.MetersPerUnitNotOne", E, "")]
@@ -119,9 +121,9 @@ def test_skel_root_present(stage: Usd.Stage) -> None:
 
 def test_avatar_metadata(stage: Usd.Stage) -> None:
     root = stage.GetPrimAtPath(ROOT)
+    root.AddAppliedSchema("GanheadAvatarAPI")  # what files before metadata version 2 carried
+    assert found(ru.check_avatar_metadata, stage) == [("ganhead:AvatarMetadata.UnregisteredAvatarAPI", E, ROOT)]
     root.RemoveAppliedSchema("GanheadAvatarAPI")
-    assert found(ru.check_avatar_metadata, stage) == [("ganhead:AvatarMetadata.MissingAvatarAPI", E, ROOT)]
-    root.AddAppliedSchema("GanheadAvatarAPI")
     model_hash = root.GetAttribute("ganhead:modelHash").Get()
     root.RemoveProperty("ganhead:modelHash")
     issues = run_rule(ru.check_avatar_metadata, stage)
