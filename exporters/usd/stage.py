@@ -238,7 +238,9 @@ def build_stage(
         for piece in export_parts(lod):
             mesh = define_mesh(stage, geom.AppendChild(part_prim_name(piece.part)), piece.mesh)
             binding = bind_skin(mesh, skel_path, piece.mesh)
-            define_blendshapes(binding, restrict_to_part(written[name], lod, piece))
+            # a shape with no point of this part left after the sparse bound is not this part's
+            shapes = [s for s in restrict_to_part(written[name], lod, piece) if len(s.point_indices)]
+            define_blendshapes(binding, shapes)
             mesh.GetPrim().CreateAttribute(PART_ATTR, Sdf.ValueTypeNames.Token, custom=True).Set(piece.part)
             reason = open_reason(lod, piece, (asset.metadata.get("open_parts") or {}).get(piece.part))
             if reason is not None:

@@ -25,6 +25,7 @@ from typing import Any
 import typer
 
 from pipeline.cli._common import console
+from pipeline.config import DEFAULT_SAMPLER, DEFAULT_TRUNCATION
 from pipeline.errors import UserError, WorkFailed
 
 app = typer.Typer(
@@ -106,7 +107,8 @@ def fit(
 ) -> None:
     from rich.table import Table
 
-    from pipeline.eval.fit_eval import METHODS, FitEvalSettings, evaluate_fits, load_trained
+    from pipeline.eval.fit_eval import METHODS, FitEvalSettings, evaluate_fits
+    from pipeline.model.checkpoint import load_trained
     from pipeline.model.fitting import FitConfig
     from pipeline.model.head_model import load_head_model
 
@@ -176,7 +178,10 @@ def generate(
     heldout: Path | None = typer.Option(None, "--heldout", help="Held-out dataset folder for coverage."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
     seed: int = typer.Option(0, "--seed", min=0, help="Sampling seed."),
-    truncation: float = typer.Option(1.0, "--truncation", min=0.0, help="Factor on the codes' std."),
+    truncation: float = typer.Option(
+        DEFAULT_TRUNCATION, "--truncation", min=0.0, help="Diversity factor on the codes' spread."
+    ),
+    sampler: str = typer.Option(DEFAULT_SAMPLER, "--sampler", help="mixture or gaussian (as source.sampler)."),
     points: int = typer.Option(100_000, "--points", min=100, help="Metric samples per surface (CI: 10000)."),
     resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="Grid samples per axis of each mesh."),
     jaw_open: float = typer.Option(0.3, "--jaw-open", min=0.01, max=1.0, help="Jaw opening of the mouth check, rad."),
@@ -195,8 +200,8 @@ def generate(
         help="The training dataset (synth.json): hair families and skin tones by nearest training scan.",
     ),
 ) -> None:
-    from pipeline.eval.fit_eval import load_trained
     from pipeline.eval.generate_eval import GenerateSettings, evaluate_generation
+    from pipeline.model.checkpoint import load_trained
     from pipeline.model.head_model import load_head_model
 
     _threads(threads)
@@ -211,6 +216,7 @@ def generate(
         count=count,
         seed=seed,
         truncation=truncation,
+        sampler=sampler,
         points=points,
         resolution=resolution,
         jaw_open=jaw_open,

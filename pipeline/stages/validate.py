@@ -32,7 +32,7 @@ class ValidateStage(Stage):
     """Validate the exported USD and glTF files; any error stops this avatar."""
 
     name = "validate"
-    version = 3
+    version = 4
     Settings = ValidateSettings
     inputs = ("files",)
     outputs = ("report",)
@@ -48,7 +48,8 @@ class ValidateStage(Stage):
         folder = files.path
         glbs = files.meta.get("glb_lods") or ([files.meta["glb"]] if files.meta.get("glb") else [])
         paths = [folder / rel for rel in [files.meta.get("usd"), *glbs] if rel]
-        report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks)
+        # the files were written by this run's exporters: checked in this process, no child needed
+        report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks, limits=None)
         prefix = str(folder) + "/"
         issues = [
             {**issue.to_dict(), "file": issue.site[0].replace(prefix, ""), "message": issue.message.replace(prefix, "")}

@@ -330,7 +330,8 @@ def check_sparse_blendshapes(asset: UsdAsset, prim: Usd.Prim) -> list[Issue]:
 @rule(
     name=GLB_SPARSE_MORPHS,
     doc="A glb with morph targets states its sparse bound (asset.extras.ganhead.blendshapeMinOffset, metres), and "
-    "no morph target stores a non-zero displacement shorter than it (except a target with one non-zero point).",
+    "no morph target stores a non-zero displacement shorter than it (except a target of one point, which may "
+    "appear on several vertices where UV seams split it).",
     keywords={"gltf", "size", "ci"},
     applies_to=AppliesTo.GLB_FILE,
 )
@@ -365,7 +366,8 @@ def check_glb_sparse_morph_targets(glb: GlbAsset) -> list[Issue]:
             continue  # unreadable accessors are ganhead:GlbAccessors'
         length = np.linalg.norm(values, axis=1)
         small = int(np.sum((length > 0) & (length < float(bound) * (1.0 - _BOUND_SLACK))))
-        if small and int(np.sum(length > 0)) > 1:
+        one_point = len(np.unique(values[length > 0], axis=0)) <= 1  # one point, copied at UV seams
+        if small and not one_point:
             issues.append(
                 glb.issue(
                     GLB_SPARSE_MORPHS,

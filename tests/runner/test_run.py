@@ -52,7 +52,7 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
     assert m["avatars"][0]["seed"] != m["avatars"][1]["seed"]
     assert m["avatars"][0]["content_hash"] != m["avatars"][1]["content_hash"]
     report = validate_paths([finished_run])  # the delivered files pass `ganhead validate`
-    assert report.passed and len(report.assets) == 8  # per avatar: the .usdc and a glb per LOD (3)
+    assert report.passed and len(report.assets) == 9  # per avatar the .usdc and a glb per LOD (3); OUT/crowd.usda
 
 
 def test_thumbnails_and_contact_sheet_show_different_heads(finished_run: Path):
