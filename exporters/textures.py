@@ -9,6 +9,7 @@ declares the same (USD ``sourceColorSpace``).
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from pipeline.atomic import atomic_path
 from pipeline.errors import UserError
 
 _FORMATS = {8: oiio.UINT8, 16: oiio.UINT16}
+_PNG_FILTER_UP = 32  # libpng's PNG_FILTER_UP
 COLOR_SPACES = ("sRGB", "raw")
 _OIIO_COLOR_SPACE = {"sRGB": "sRGB", "raw": "Raw"}  # "Raw": OpenImageIO writes no colour chunks
 FLAT_TOLERANCE = 1.0 / 255.0  # a normal map whose pixels all lie this close to one value is flat
@@ -93,6 +95,8 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: 
         spec.attribute("oiio:ColorSpace", _OIIO_COLOR_SPACE[color_space])
         if dst.suffix.lower() == ".exr":
             spec.attribute("compression", "zip")
+        elif dst.suffix.lower() == ".png":  # the "up" filter alone: 25 % faster than adaptive, files no bigger
+            spec.attribute("png:filter", _PNG_FILTER_UP)
         if not out.open(str(tmp), spec) or not out.write_image(buf):
             err = out.geterror()
             out.close()
@@ -101,8 +105,26 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: 
     return dst
 
 
+def _stored_as(src: Path, dst: Path, bit_depth: int, color_space: str = "sRGB") -> bool:
+    """True when ``src`` already is what `write_image` would make of it as ``dst`` (format, depth, colour chunks)."""
+    if src.suffix.lower() != dst.suffix.lower():
+        return False
+    if src.suffix.lower() == ".png" and _has_srgb_chunk(src) != (color_space == "sRGB"):
+        return False  # a normal map baked as colour is written again as raw data
+    inp = oiio.ImageInput.open(str(src))
+    if inp is None:
+        return False
+    try:
+        stored = inp.spec().format
+    finally:
+        inp.close()
+    want = oiio.HALF if dst.suffix.lower() == ".exr" else _FORMATS.get(bit_depth)
+    return want is not None and stored == oiio.TypeDesc(want)
+
+
 def copy_texture(src: Path, dst: Path, bit_depth: int = 8, color_space: str = "sRGB") -> Path:
-    """Read ``src`` with OpenImageIO and write it as ``dst`` (default 8-bit PNG).
+    """Write ``src`` as ``dst`` (default 8-bit PNG): the file's bytes when it already is in that
+    format, bit depth and colour space, else read with OpenImageIO and written again.
 
     Args:
         src: the source texture file.
@@ -116,6 +138,12 @@ def copy_texture(src: Path, dst: Path, bit_depth: int = 8, color_space: str = "s
     src = Path(src)
     if not src.is_file():
         raise UserError(f"{src}: texture file not found")
+    dst = Path(dst)
+    if _stored_as(src, dst, bit_depth, color_space):  # same pixels either way; re-encoding a 2048² PNG costs a second
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(dst, suffix=dst.suffix) as tmp:
+            shutil.copyfile(src, tmp)
+        return dst
     return write_image(read_image(src), dst, bit_depth, color_space)
 
 
@@ -132,6 +160,8 @@ def write_texture_once(src: Path, dst: Path, color_space: str = "sRGB") -> Path:
     """
     src, dst = Path(src), Path(dst)
     if dst.is_file() and dst.suffix.lower() == ".png" and _has_srgb_chunk(dst) == (color_space == "sRGB"):
+        if dst.read_bytes() == src.read_bytes():
+            return dst
         want = np.round(np.clip(read_image(src), 0.0, 1.0) * 255.0)
         have = np.round(read_image(dst) * 255.0)
         if want.shape == have.shape and np.array_equal(want, have):

@@ -129,7 +129,7 @@ def _write_lod_textures(
     normal = np.broadcast_to(np.asarray(FLAT_NORMAL, np.float32), (size, size, 3))
     return {
         "albedo": write_image(albedo, folder / f"{name}_albedo.png"),
-        "normal": write_image(normal, folder / f"{name}_normal.png"),
+        "normal": write_image(normal, folder / f"{name}_normal.png", color_space="raw"),
     }
 
 

@@ -30,5 +30,5 @@ def write_maps(maps: BakedMaps, folder: str | Path, name: str, fmt: str = "png8"
     folder = Path(folder)
     return {
         "albedo": write_image(maps.albedo, folder / f"{name}_albedo{suffix}", bit_depth=bits),
-        "normal": write_image(maps.normal, folder / f"{name}_normal{suffix}", bit_depth=bits),
+        "normal": write_image(maps.normal, folder / f"{name}_normal{suffix}", bit_depth=bits, color_space="raw"),
     }

@@ -40,7 +40,7 @@ class HeadStage(Stage):
     """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
 
     name = "head"
-    version = 3
+    version = 4
     Settings = HeadSettings
     inputs = (AVATAR,)
     outputs = ("asset",)
