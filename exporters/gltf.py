@@ -63,6 +63,7 @@ ANIMATION_NAME = "Anim"
 _LINEAR = 9729
 _LINEAR_MIPMAP_LINEAR = 9987
 _CLAMP_TO_EDGE = 33071
+QUANTIZATION = "KHR_mesh_quantization"
 
 
 class FlameMotion(Protocol):
@@ -89,6 +90,7 @@ def export_glb(
     animation: FlameMotion | None = None,
     embed_textures: bool = False,
     min_offset: float = DEFAULT_MIN_OFFSET_M,
+    quantize: bool = False,
 ) -> Path:
     """Write one LOD of ``asset`` as a glTF 2.0 binary.
 
@@ -106,6 +108,8 @@ def export_glb(
         embed_textures: store the maps inside the glb (self-contained) instead of referencing
             ``textures/<id>_<lod>_<role>.png`` beside it (written there when missing or different).
         min_offset: metres; morph-target offsets shorter than this are left out.
+        quantize: store morph-target displacements as normalised int16 (``KHR_mesh_quantization``,
+            declared in ``extensionsUsed`` and ``extensionsRequired``; 0.03 mm steps, half the bytes).
 
     Returns:
         The written path.
@@ -151,13 +155,16 @@ def export_glb(
         if look not in materials:
             materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images, texture_dir)
         name = part_prim_name(piece.part)
-        gltf_mesh = _part_mesh(gb, piece.mesh, part_targets, materials[look], name, blendshape_weights)
+        gltf_mesh = _part_mesh(gb, piece.mesh, part_targets, materials[look], name, blendshape_weights, quantize)
         gltf_mesh["extras"] = {**gltf_mesh.get("extras", {}), "part": piece.part}
         reason = open_reason(mesh, piece, (asset.metadata.get("open_parts") or {}).get(piece.part))
         if reason is not None:
             gltf_mesh["extras"]["openReason"] = reason
         node = gb.add("nodes", {"name": name, "mesh": gb.add("meshes", gltf_mesh), "skin": skin})
         mesh_nodes.append((node, part_targets))
+    if quantize and any(t for _, t in mesh_nodes):
+        gb.gltf["extensionsUsed"] = [QUANTIZATION]
+        gb.gltf["extensionsRequired"] = [QUANTIZATION]
     gb.add("scenes", {"name": asset.asset_id, "nodes": [n for n, _ in mesh_nodes] + roots})
     gb.gltf["scene"] = 0
 
@@ -177,6 +184,7 @@ def _part_mesh(
     material: int | None,
     name: str,
     blendshape_weights: str,
+    quantize: bool = False,
 ) -> dict[str, Any]:
     """The glTF mesh of one part: seams split, tangents, skin attributes, sparse morph targets."""
     split = split_seams(mesh.faces, mesh.uv_faces, len(mesh.uvs))
@@ -202,7 +210,7 @@ def _part_mesh(
         primitive["material"] = material
     gltf_mesh: dict[str, Any] = {"name": name, "primitives": [primitive]}
     if targets:
-        primitive["targets"] = [{"POSITION": _target_accessor(gb, t, src, mesh.n_points)} for t in targets]
+        primitive["targets"] = [{"POSITION": _target_accessor(gb, t, src, mesh.n_points, quantize)} for t in targets]
         gltf_mesh["weights"] = [0.0] * len(targets)
         gltf_mesh["extras"] = {
             "targetNames": [t.name for t in targets],
@@ -310,8 +318,14 @@ def _skin(mesh: LodMesh, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ji.astype(np.uint16), w32
 
 
-def _target_accessor(gb: GlbBuilder, target: MorphTarget, src: np.ndarray, n_points: int) -> int:
-    """POSITION displacement of one target over the glTF vertices: sparse unless dense is smaller."""
+def _target_accessor(
+    gb: GlbBuilder, target: MorphTarget, src: np.ndarray, n_points: int, quantize: bool = False
+) -> int:
+    """POSITION displacement of one target over the glTF vertices: sparse unless dense is smaller.
+
+    Quantised targets (``KHR_mesh_quantization``, normalised int16) are always sparse: 2 or 4
+    bytes of index plus 6 of value are less than a dense float's 12.
+    """
     point_indices = np.asarray(target.point_indices, dtype=np.int64)
     dense = np.zeros((n_points, 3), dtype=np.float32)
     dense[point_indices] = np.asarray(target.offsets, dtype=np.float32)
@@ -323,9 +337,9 @@ def _target_accessor(gb: GlbBuilder, target: MorphTarget, src: np.ndarray, n_poi
         return gb.add("accessors", {"componentType": 5126, "count": count, "type": "VEC3",
                                     "min": [0.0] * 3, "max": [0.0] * 3})  # fmt: skip
     index_bytes = 2 if count <= 0xFFFF else 4
-    if len(idx) * (12 + index_bytes) >= 12 * count:  # sparse would not be smaller
+    if not quantize and len(idx) * (12 + index_bytes) >= 12 * count:  # sparse would not be smaller
         return gb.accessor(dense[src], bounds=True)
-    return gb.sparse_accessor(count, idx, dense[src[idx]])
+    return gb.sparse_accessor(count, idx, dense[src[idx]], quantize=quantize)
 
 
 def _image_mime(path: Path, role: str, where: str) -> str:

@@ -123,39 +123,49 @@ class GlbBuilder:
             acc.update(_bounds(array))
         return self._append("accessors", acc)
 
-    def sparse_accessor(self, count: int, indices: np.ndarray, values: np.ndarray) -> int:
-        """A float VEC3 accessor of ``count`` zeros except ``values`` at ``indices`` (glTF sparse storage).
+    def sparse_accessor(self, count: int, indices: np.ndarray, values: np.ndarray, quantize: bool = False) -> int:
+        """A VEC3 accessor of ``count`` zeros except ``values`` at ``indices`` (glTF sparse storage).
 
         Args:
             count: number of elements of the full accessor (the primitive's vertex count).
             indices: (K,) strictly increasing vertex indices, K >= 1.
-            values: (K, 3) float32 values at those vertices.
+            values: (K, 3) float32 values at those vertices (metres for morph targets).
+            quantize: store the values as normalised int16 (``KHR_mesh_quantization``: a value v
+                is written as round(v · 32767), read back as n / 32767, so |v| must stay below 1;
+                the step is 1/32767 ≈ 0.03 mm for metres). The caller declares the extension.
 
         Returns:
-            The accessor index. ``min``/``max`` cover the full (zero-filled) accessor.
+            The accessor index. ``min``/``max`` cover the full (zero-filled) accessor, in the
+            stored component type.
         """
         indices = np.asarray(indices)
         values = np.ascontiguousarray(values, dtype=np.float32)
+        if quantize:
+            stored: np.ndarray = np.round(np.clip(values, -1.0, 1.0).astype(np.float64) * 32767.0).astype(np.int16)
+        else:
+            stored = values
         idx_dtype = np.uint16 if count <= 0xFFFF else np.uint32
         idx_view = self.buffer_view(indices.astype(idx_dtype).tobytes())
-        val_view = self.buffer_view(values.tobytes())
-        full_min = values.min(axis=0)
-        full_max = values.max(axis=0)
+        val_view = self.buffer_view(np.ascontiguousarray(stored).tobytes())
+        full_min = stored.min(axis=0)
+        full_max = stored.max(axis=0)
         if len(indices) < count:  # untouched vertices are zero
-            full_min = np.minimum(full_min, 0.0)
-            full_max = np.maximum(full_max, 0.0)
-        acc = {
-            "componentType": _COMPONENT_TYPES[np.dtype(np.float32)],
+            full_min = np.minimum(full_min, 0)
+            full_max = np.maximum(full_max, 0)
+        acc: dict[str, Any] = {
+            "componentType": _COMPONENT_TYPES[stored.dtype],
             "count": int(count),
             "type": "VEC3",
-            "min": [float(x) for x in full_min.astype(np.float32)],
-            "max": [float(x) for x in full_max.astype(np.float32)],
+            "min": [int(x) for x in full_min] if quantize else [float(x) for x in full_min.astype(np.float32)],
+            "max": [int(x) for x in full_max] if quantize else [float(x) for x in full_max.astype(np.float32)],
             "sparse": {
                 "count": int(len(indices)),
                 "indices": {"bufferView": idx_view, "componentType": _COMPONENT_TYPES[np.dtype(idx_dtype)]},
                 "values": {"bufferView": val_view},
             },
         }
+        if quantize:
+            acc["normalized"] = True
         return self._append("accessors", acc)
 
     def to_bytes(self) -> bytes:

@@ -239,6 +239,12 @@ class ExportSettings(_Section):
         description="Store the maps inside every glb (self-contained files) instead of referencing the "
         "textures/ files the USD asset uses (each map then stored once per delivery).",
     )
+    gltf_quantize: bool = Field(
+        True,
+        description="KHR_mesh_quantization: morph-target displacements as normalised int16 (0.03 mm steps, "
+        "half the bytes of the glb's largest part). On by default because Blender 5.0.1's importer reads it "
+        "(tested in CI); turn off for loaders without the extension.",
+    )
     blendshape_min_offset_mm: float = Field(
         0.05,
         ge=0.0,

@@ -33,6 +33,7 @@ class ExportSettings(StageSettings):
     gltf: bool = Field(True, description="Also write every LOD as a glTF binary (export.gltf).")
     up_axis: Literal["Y", "Z"] = Field("Y", description="USD up axis (export.usd.up_axis).")
     gltf_embed_textures: bool = Field(False, description="Self-contained glbs (export.gltf_embed_textures).")
+    gltf_quantize: bool = Field(True, description="KHR_mesh_quantization morph targets (export.gltf_quantize).")
     blendshape_min_offset_mm: float = Field(
         0.05, ge=0.0, description="Sparse-blendshape bound in mm (export.blendshape_min_offset_mm)."
     )
@@ -57,6 +58,7 @@ class ExportStage(Stage):
             gltf=config.export.gltf,
             up_axis=usd.up_axis,
             gltf_embed_textures=config.export.gltf_embed_textures,
+            gltf_quantize=config.export.gltf_quantize,
             blendshape_min_offset_mm=config.export.blendshape_min_offset_mm,
         )
 
@@ -89,6 +91,7 @@ class ExportStage(Stage):
                     blendshape_weights=settings.blendshape_weights,
                     embed_textures=settings.gltf_embed_textures,
                     min_offset=min_offset,
+                    quantize=settings.gltf_quantize,
                 )
                 glbs[lod.name] = glb.relative_to(folder).as_posix()
         usd_bytes = usd_lod_bytes(usd) if settings.usd_format != "usdz" else {}

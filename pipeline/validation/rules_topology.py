@@ -46,6 +46,7 @@ _SKIP_TYPES = {
     Sdf.ValueTypeNames.UInt64Array,
 }
 _LISTED = 3  # vertices or edges named in a message
+_SIGNED_NORMALIZED = {5120: 127.0, 5122: 32767.0}  # BYTE, SHORT
 
 
 def _mesh_arrays(prim: Usd.Prim) -> tuple[np.ndarray, np.ndarray] | None:
@@ -359,13 +360,21 @@ def check_glb_sparse_morph_targets(glb: GlbAsset) -> list[Issue]:
             )
         ]
     issues: list[Issue] = []
+    accessors = glb.glb.list("accessors")
     for m, p, t, accessor in targets:
         try:
             values = np.asarray(glb.glb.read_accessor(accessor), np.float64).reshape(-1, 3)
-        except (GlbError, ValueError):
+        except (GlbError, ValueError, IndexError):
             continue  # unreadable accessors are ganhead:GlbAccessors'
+        step = 0.0
+        info = accessors[accessor] if 0 <= accessor < len(accessors) else {}
+        if info.get("normalized") and info.get("componentType") in _SIGNED_NORMALIZED:
+            step = 1.0 / _SIGNED_NORMALIZED[info["componentType"]]  # KHR_mesh_quantization
+            values = values * step
         length = np.linalg.norm(values, axis=1)
-        small = int(np.sum((length > 0) & (length < float(bound) * (1.0 - _BOUND_SLACK))))
+        # a quantised value may round below the bound by up to half a step per component
+        floor = float(bound) * (1.0 - _BOUND_SLACK) - 0.5 * step * np.sqrt(3.0)
+        small = int(np.sum((length > 0) & (length < floor)))
         one_point = len(np.unique(values[length > 0], axis=0)) <= 1  # one point, copied at UV seams
         if small and not one_point:
             issues.append(

@@ -196,6 +196,24 @@ def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(t
     assert worst < 1e-5, f"Blender's glTF import deviates from the reference LBS by {worst * 1000:.4f} mm"
 
 
+def test_quantized_glb_imports_into_blender_with_the_same_rig(tmp_path):
+    """KHR_mesh_quantization (int16 morph targets) through Blender's importer: same shape keys, same motion.
+
+    This is what ``export.gltf_quantize`` defaults on for: each of the 224 targets may be off by
+    half a step (0.015 mm) per component, so the animated points stay within a few hundredths of a mm.
+    """
+    asset = build_asset(tmp_path)
+    sequence = demo_sequence()
+    glb = export_glb(asset, tmp_path / "q" / f"{asset.asset_id}.glb", animation=sequence, min_offset=0.0, quantize=True)
+    frames = [0, 4, 9]
+    report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
+    keys = [k["name"] for k in report["shape_keys"] if k["name"] != report["basis"]]
+    assert keys == [n for s in skin_part(asset).mesh.blendshapes for n in split_names(s)]
+    assert report["jaw_test"]["dominant_max_m"] > 0.002
+    worst = reference_deviation(report, asset, sequence, frames)
+    assert worst < 1e-4, f"the quantised glb deviates from the reference LBS by {worst * 1000:.4f} mm in Blender"
+
+
 def split_names(shape) -> list[str]:
     """The names a blendshape gets in split mode."""
     return [f"{shape.name}_pos", f"{shape.name}_neg"] if shape.group in ("expression", "pose") else [shape.name]

@@ -189,6 +189,7 @@ def exported(tmp_path_factory) -> SimpleNamespace:
         ),
         lod1=export_glb(asset, folder / "out" / "toy_lod1.glb", lod="lod1"),
         default=export_glb(asset, folder / "delivered" / "toy.glb"),
+        quantized=export_glb(asset, folder / "quantized" / "toy.glb", quantize=True),
     )
     return files
 
@@ -424,7 +425,7 @@ def validate(path: Path) -> dict:
     return json.loads(run.stdout)
 
 
-@pytest.mark.parametrize("which", ["static", "animated", "signed", "lod1"])
+@pytest.mark.parametrize("which", ["static", "animated", "signed", "lod1", "default", "quantized"])
 def test_khronos_validator_reports_no_errors(exported, which):
     report = validate(getattr(exported, which))
     issues = report["issues"]
@@ -492,3 +493,25 @@ def test_write_is_atomic_and_replaces_an_old_file(exported, tmp_path):
     again = tmp_path / "again.glb"
     export_glb(exported.asset, again, lod="lod1")
     assert again.read_bytes() == target.read_bytes()  # deterministic
+
+
+def test_quantized_morph_targets_are_int16_within_half_a_step(exported):
+    """KHR_mesh_quantization: declared and required, int16 normalised sparse values, 1/32767 m steps."""
+    plain, packed = Glb(exported.default), Glb(exported.quantized)
+    assert packed.doc["extensionsUsed"] == packed.doc["extensionsRequired"] == ["KHR_mesh_quantization"]
+    assert "extensionsUsed" not in plain.doc
+    for a, b in zip(plain.primitive["targets"], packed.primitive["targets"], strict=True):
+        acc = packed.doc["accessors"][b["POSITION"]]
+        assert acc["componentType"] == 5122 and acc["normalized"] and "sparse" in acc
+        got = packed.accessor(b["POSITION"]).astype(np.float64) / 32767.0
+        np.testing.assert_allclose(got, plain.accessor(a["POSITION"]), atol=0.5 / 32767 + 1e-9)
+
+    def value_bytes(glb):
+        views = glb.doc["bufferViews"]
+        return sum(
+            views[acc["sparse"]["values"]["bufferView"]]["byteLength"] if "sparse" in acc else acc["count"] * 12
+            for acc in (glb.doc["accessors"][t["POSITION"]] for t in glb.primitive["targets"])
+        )
+
+    assert 2 * value_bytes(packed) <= value_bytes(plain)  # int16 instead of float32
+    assert exported.quantized.stat().st_size < exported.default.stat().st_size
