@@ -101,9 +101,10 @@ class SourceSettings(_Section):
     )
     truncation: float = Field(
         DEFAULT_TRUNCATION,
-        gt=0.0,
+        ge=0.0,
         le=2.0,
-        description="Diversity factor: scales the latent distribution when sampling.",
+        description="Diversity factor: scales the latent distribution when sampling (0: the trained codes "
+        "themselves, or the mean for gaussian).",
     )
     sampler: Literal["mixture", "gaussian"] = Field(
         DEFAULT_SAMPLER,
@@ -451,3 +452,26 @@ def schema_text() -> str:
 def effective_yaml(config: Config) -> str:
     """The effective settings (defaults filled in) as YAML."""
     return yaml.safe_dump(json.loads(config.model_dump_json(by_alias=True)), sort_keys=False)
+
+
+def config_field(dotted: str) -> Any:
+    """A stage Settings field defined by the config key ``dotted`` (e.g. ``"lod.faces"``, ``"export.usd.format"``).
+
+    The default, the constraints and the description are the config model's, with the key appended
+    to the description, so a setting a config section feeds is written once, here::
+
+        class LodSettings(StageSettings):
+            faces: list[int] = config_field("lod.faces")
+
+    Raises:
+        KeyError: no such config key.
+    """
+    import copy
+
+    model: Any = Config
+    *sections, key = dotted.split(".")
+    for name in sections:
+        model = model.model_fields[name].annotation
+    info = copy.deepcopy(model.model_fields[key])
+    info.description = f"{(info.description or '').rstrip('.')} ({dotted})."
+    return info

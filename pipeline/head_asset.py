@@ -38,7 +38,7 @@ from pipeline.geometry.attributes import sparse_shape, top_influences, vertex_no
 from pipeline.geometry.bake import FLAT_NORMAL, bake_vertex_colors
 from pipeline.geometry.lod import build_lods, collapse_average
 from pipeline.geometry.skinning import skin_lod
-from pipeline.geometry.uv import DEFAULT_PADDING, DEFAULT_TEXTURE_SIZES, unwrap
+from pipeline.geometry.uv import DEFAULT_PADDING, unwrap
 
 EXPRESSION_COLUMNS = slice(300, 350)
 DEFAULT_LOD_FRACTIONS = (0.5, 0.25, 0.1)  # lod1..lod3 triangle budgets as fractions of lod0
@@ -165,7 +165,7 @@ def head_asset(
     betas_seed: int | None = None,
     n_betas: int = 100,
     lod_face_budgets: Sequence[int] | None = None,
-    texture_sizes: Sequence[int] = DEFAULT_TEXTURE_SIZES,
+    texture_sizes: Sequence[int] = (512,),
     skin_tone: Sequence[float] = DEFAULT_SKIN_TONE,
     padding: int = DEFAULT_PADDING,
     texture_size: int | None = None,

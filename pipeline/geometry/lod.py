@@ -23,7 +23,6 @@ from scipy.spatial import cKDTree
 
 from pipeline.geometry.extract import compact, face_areas, is_watertight
 
-DEFAULT_BUDGETS = (30_000, 10_000, 3_000, 800)
 MIN_PART_FACES = 16
 
 
@@ -298,7 +297,7 @@ def build_lods(
     faces: np.ndarray,
     part_ids: np.ndarray | None = None,
     part_names: Sequence[str] = ("skin",),
-    budgets: Sequence[int] = DEFAULT_BUDGETS,
+    budgets: Sequence[int] = (),
     *,
     min_part_faces: int = MIN_PART_FACES,
     cascade: bool = True,
@@ -310,7 +309,7 @@ def build_lods(
         faces: (F, 3) int source triangles.
         part_ids: (F,) int part per face (None: one part); parts must not share vertices.
         part_names: names of the parts.
-        budgets: triangle budgets, strictly decreasing.
+        budgets: triangle budgets, strictly decreasing (``lod.faces``; the config holds the default).
         min_part_faces: floor per part and LOD.
         cascade: simplify each LOD from the previous one (about 4× faster at the defaults) instead
             of from the source; the collapse maps are composed either way.

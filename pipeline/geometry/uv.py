@@ -18,7 +18,6 @@ from scipy.sparse import csgraph
 
 from pipeline.geometry.extract import face_areas
 
-DEFAULT_TEXTURE_SIZES = (2048, 1024, 512, 256)
 DEFAULT_PADDING = 4
 DEFAULT_MAX_CHART_FRACTION = 0.02  # on big meshes charts grow up to this share of the surface (much faster)
 CHART_LIMIT_FACES = 20_000  # meshes with more faces get the chart-area limit

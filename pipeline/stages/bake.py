@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
 class BakeSettings(StageSettings):
     """Settings of `BakeStage`."""
 
-    format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format (bake.format).")
-    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, texels (bake.padding).")
+    format: Literal["png8", "png16", "exr"] = config_field("bake.format")
+    padding: int = config_field("bake.padding")
     sample_at: Literal["grid", "texels"] = Field(
         "grid",
         description="grid: project a per-face lattice at the extraction grid's spacing (or the texel size, if "

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -22,11 +23,11 @@ if TYPE_CHECKING:
 class ExportSettings(StageSettings):
     """Settings of `ExportStage`."""
 
-    usd_format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format (export.usd.format).")
+    usd_format: Literal["usdc", "usda", "usdz"] = config_field("export.usd.format")
     blendshape_weights: Literal["split", "signed"] = Field(
         "split", description="Blendshape weight mode (export.usd.blendshape_weights), for USD and glTF."
     )
-    gltf: bool = Field(True, description="Also write lod0 as a glTF binary (export.gltf).")
+    gltf: bool = config_field("export.gltf")
 
 
 class ExportStage(Stage):

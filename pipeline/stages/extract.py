@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
 
 if TYPE_CHECKING:
@@ -39,8 +40,8 @@ def _geometry_default(module: str, name: str) -> Any:
 class ExtractSettings(StageSettings):
     """Settings of `ExtractStage`."""
 
-    resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis (extract.resolution).")
-    mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE resolution (extract.mise_start).")
+    resolution: int = config_field("extract.resolution")
+    mise_start: int = config_field("extract.mise_start")
     margin: float = Field(1.1, gt=1.0, le=2.0, description="Cube side / largest extent of the canonical FLAME.")
     near: float = Field(
         default_factory=lambda: _geometry_default("extract", "DEFAULT_NEAR"),

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.errors import UserError
 from pipeline.runner.cache import file_sha256
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageFailed, StageSettings
@@ -45,13 +46,13 @@ FLAME_SAMPLES = 20_000  # area-uniform scan samples of the FLAME-layout fit (`pi
 class FitStageSettings(StageSettings):
     """Settings of `FitStage` (the ``fit`` section of the config)."""
 
-    steps: int = Field(150, ge=0, description="Adam steps of the geometry phase (fit.steps).")
-    appearance_steps: int = Field(150, ge=0, description="Adam steps of the appearance phase (fit.appearance_steps).")
-    refine_flame: bool = Field(True, description="Also optimise β, θ, ψ (fit.refine_flame).")
-    points: int = Field(20_000, ge=100, description="Samples per set prepared from the scan (fit.points).")
-    batch: int = Field(2000, ge=16, description="Samples per Adam step (fit.batch).")
+    steps: int = config_field("fit.steps")
+    appearance_steps: int = config_field("fit.appearance_steps")
+    refine_flame: bool = config_field("fit.refine_flame")
+    points: int = config_field("fit.points")
+    batch: int = config_field("fit.batch")
     flame_iterations: int = Field(400, ge=10, description="FLAME-layout fit steps without parameters.")
-    albedo: str = Field("scan", pattern="^(scan|model)$", description="Albedo from the scan or the model (fit.albedo).")
+    albedo: str = config_field("fit.albedo")
 
 
 # ------------------------------------------------------------------------------------ the scans

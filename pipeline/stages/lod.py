@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 from pipeline.stages.extract import _geometry_default
 
@@ -22,11 +23,7 @@ if TYPE_CHECKING:
 class LodSettings(StageSettings):
     """Settings of `LodStage`."""
 
-    faces: list[int] = Field(
-        default_factory=lambda: [30000, 10000, 3000, 800],
-        min_length=1,
-        description="Triangle budget per LOD, strictly decreasing, lod0 first (lod.faces).",
-    )
+    faces: list[int] = config_field("lod.faces")
     min_part_faces: int = Field(
         default_factory=lambda: _geometry_default("lod", "MIN_PART_FACES"),
         ge=4,

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
 class PreviewSettings(StageSettings):
     """Settings of `PreviewStage`."""
 
-    size: int = Field(256, ge=16, le=2048, description="Thumbnail width = height in pixels (preview.size).")
+    size: int = config_field("preview.size")
     yaw_deg: float = Field(25.0, ge=-180.0, le=180.0, description="Camera yaw; positive shows the subject's left.")
 
 

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -28,16 +29,10 @@ if TYPE_CHECKING:
 class SampleSettings(StageSettings):
     """Settings of `SampleStage`."""
 
-    truncation: float = Field(
-        0.7, ge=0.0, le=2.0, description="Diversity factor t on the codes' and β's spread (source.truncation)."
-    )
+    truncation: float = config_field("source.truncation")
     betas_std: float = Field(1.0, ge=0.0, le=3.0, description="Standard deviation of β before truncation.")
     n_betas: int = Field(100, ge=0, le=100, description="Identity coefficients β drawn; the rest stay 0.")
-    sampler: Literal["mixture", "gaussian"] = Field(
-        "mixture",
-        description="mixture: noise around trained codes, a crowd covers them all; gaussian: the paper's "
-        "per-dimension Gaussian (source.sampler).",
-    )
+    sampler: Literal["mixture", "gaussian"] = config_field("source.sampler")
     batch_seed: int = Field(
         0,
         ge=0,

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -24,15 +25,8 @@ if TYPE_CHECKING:
 class HeadSettings(StageSettings):
     """Settings of `HeadStage`."""
 
-    lod_faces: list[int] = Field(
-        default_factory=lambda: [30000, 10000, 3000, 800],
-        description="Triangle budgets (lod.faces); lod0 is the model's own mesh, each smaller budget adds a LOD.",
-    )
-    texture_sizes: list[int] = Field(
-        default_factory=lambda: [2048, 1024, 512, 256],
-        min_length=1,
-        description="Texture size per lod_faces entry (bake.texture_sizes); lod0 takes the first.",
-    )
+    lod_faces: list[int] = config_field("lod.faces")
+    texture_sizes: list[int] = config_field("bake.texture_sizes")
     n_betas: int = Field(100, ge=1, le=300, description="Identity coefficients β drawn from N(0, I).")
 
 

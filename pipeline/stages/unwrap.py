@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 from pipeline.stages.extract import _geometry_default
 
@@ -23,12 +24,8 @@ if TYPE_CHECKING:
 class UnwrapSettings(StageSettings):
     """Settings of `UnwrapStage`."""
 
-    texture_sizes: list[int] = Field(
-        default_factory=lambda: [2048, 1024, 512, 256],
-        min_length=1,
-        description="Texture size per LOD the atlases are packed for (bake.texture_sizes).",
-    )
-    padding: int = Field(4, ge=0, le=64, description="Gap around charts, texels (bake.padding).")
+    texture_sizes: list[int] = config_field("bake.texture_sizes")
+    padding: int = config_field("bake.padding")
     max_chart_fraction: float | None = Field(
         default_factory=lambda: _geometry_default("uv", "DEFAULT_MAX_CHART_FRACTION"),
         gt=0.0,
