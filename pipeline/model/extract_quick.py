@@ -1,12 +1,11 @@
 """A quick canonical mesh of one avatar, for ``ganhead sample`` / ``ganhead fit`` previews.
 
-G's occupancy logit is evaluated on a dense grid over a box of the model frame (default
-[−1, 1]³, the feature volume's extent) at a modest resolution (64–96³), in chunks without
-autograd; ``skimage.measure.marching_cubes`` extracts the 0 level (G is positive inside); every
+G's occupancy logit is meshed by the pipeline's one extractor (`pipeline.geometry.extract.
+extract_surface`, the ``extract`` stage's), here densely over a box of the model frame (default
+[−1, 1]³, the feature volume's extent) at a modest resolution (64–96³), without autograd; every
 vertex gets T's colour, queried with N's feature and the canonical pose (jaw 0.2 rad, ψ = 0).
-The full coarse-to-fine (MISE) extractor is `pipeline.geometry.extract`; this one shares its
-component rule (`select_parts`): the head component, plus the components around an eye joint (the
-eyeballs); blobs a model leaves in empty space are dropped (``parts="all"`` keeps every
+Components follow the extractor's rule: the head component, plus the components around an eye
+joint (the eyeballs); blobs a model leaves in empty space are dropped (``parts="all"`` keeps every
 component). A surface cut by the box is closed on its faces.
 
 Frames: with ``betas`` None the mesh lives in the **neutral** space (β = 0, where G is defined),
@@ -97,7 +96,8 @@ def extract_quick(
     Raises:
         WorkFailed: the occupancy has no 0 crossing in the box (nothing to extract).
     """
-    from skimage.measure import marching_cubes
+    from pipeline.geometry.attributes import vertex_normals
+    from pipeline.geometry.extract import Grid, extract_surface
 
     if resolution < 8:
         raise ValueError(f"resolution {resolution}: expected ≥ 8")
@@ -112,49 +112,38 @@ def extract_quick(
             return model.occupancy(x, volume).logit
         return model.canonical_occupancy(x, beta, volume).logit
 
+    def occupancy(points: np.ndarray) -> np.ndarray:
+        return evaluate_grid(logits, torch.from_numpy(np.asarray(points, np.float32)), chunk).numpy()
+
     lo, hi = bounds
-    grid = grid_points(resolution, lo, hi)
-    values = evaluate_grid(logits, grid, chunk).reshape(resolution, resolution, resolution).numpy()
-    if not (values.max() > 0 > values.min()):
-        raise WorkFailed(
-            f"the occupancy field has no surface in [{lo}, {hi}]³ (logits in [{values.min():.3g}, {values.max():.3g}])"
-        )
-    step = (hi - lo) / (resolution - 1)
-    # one layer of "outside" around the grid closes surfaces that the box cuts
-    padded = np.pad(values, 1, mode="constant", constant_values=min(-1.0, float(values.min())))
-    verts, faces, normals, _ = marching_cubes(padded, level=0.0, spacing=(step, step, step))
-    verts = np.clip(verts - step + lo, lo, hi).astype(np.float32)
-    if parts == "head":
-        verts, faces, normals = _head_parts(model, verts, faces, normals, betas)
+    grid = Grid((lo, lo, lo), hi - lo, resolution - 1)
+    anchors = _eye_anchors(model, betas) if parts == "head" else None
+    surface = extract_surface(
+        occupancy, grid, dense=True, anchors=anchors, drop_unanchored=parts == "head", min_part_fraction=0.0
+    )
+    if surface.faces.shape[0] == 0:
+        raise WorkFailed(f"the occupancy field has no surface in [{lo}, {hi}]³")
+    verts = np.clip(surface.points, lo, hi).astype(np.float32)
+    faces = surface.faces.astype(np.int64)
     colors = vertex_colors(model, codes, torch.from_numpy(verts), betas, chunk)
     return QuickMesh(
         vertices=verts,
-        faces=faces.astype(np.int64),
-        normals=normals.astype(np.float32),
+        faces=faces,
+        normals=vertex_normals(verts, faces).astype(np.float32),
         colors=colors,
         resolution=resolution,
-        evaluations=int(grid.shape[0]),
+        evaluations=int(surface.n_evaluations),
     )
 
 
-def _head_parts(
-    model: GANHead, verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, betas: torch.Tensor | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The head component and the eyeballs (components around the canonical eye joints), compacted."""
-    from pipeline.geometry.extract import compact, select_parts
-
+def _eye_anchors(model: GANHead, betas: torch.Tensor | None) -> dict[str, np.ndarray]:
+    """The canonical eye joints (model frame): the eyeball components the extractor keeps."""
     ref = model.deformer.flame.v_template
     beta = torch.zeros(1, 100) if betas is None else betas.detach()
     beta = beta.to(device=ref.device, dtype=ref.dtype)
     joints = model.deformer.flame(beta, None, canonical_pose(1, ref.dtype).to(ref.device)).joints[0]
     eyes = joints[3:5].cpu().numpy().astype(np.float64)  # FLAME joints: root, neck, jaw, left eye, right eye
-    # skimage's winding here gives closed shells a negative signed volume, the opposite of what
-    # select_parts counts as an outer shell, so it sees the faces reversed
-    anchors = {"left_eye": eyes[0], "right_eye": eyes[1]}
-    keep, _, _ = select_parts(verts, faces[:, ::-1], anchors=anchors, drop_unanchored=True)
-    # compact the normals together with the points: columns 0-2 positions, 3-5 normals
-    kept, kept_faces = compact(np.concatenate([verts, normals], axis=1), faces[keep])
-    return kept[:, :3], kept_faces.astype(np.int64), kept[:, 3:]
+    return {"left_eye": eyes[0], "right_eye": eyes[1]}
 
 
 @torch.no_grad()
