@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
+from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -26,17 +27,15 @@ if TYPE_CHECKING:
 class ExportSettings(StageSettings):
     """Settings of `ExportStage`."""
 
-    usd_format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format (export.usd.format).")
+    usd_format: Literal["usdc", "usda", "usdz"] = config_field("export.usd.format")
     blendshape_weights: Literal["split", "signed"] = Field(
         "split", description="Blendshape weight mode (export.usd.blendshape_weights), for USD and glTF."
     )
-    gltf: bool = Field(True, description="Also write every LOD as a glTF binary (export.gltf).")
-    up_axis: Literal["Y", "Z"] = Field("Y", description="USD up axis (export.usd.up_axis).")
-    gltf_embed_textures: bool = Field(False, description="Self-contained glbs (export.gltf_embed_textures).")
-    gltf_quantize: bool = Field(True, description="KHR_mesh_quantization morph targets (export.gltf_quantize).")
-    blendshape_min_offset_mm: float = Field(
-        0.05, ge=0.0, description="Sparse-blendshape bound in mm (export.blendshape_min_offset_mm)."
-    )
+    gltf: bool = config_field("export.gltf")
+    up_axis: Literal["Y", "Z"] = config_field("export.usd.up_axis")
+    gltf_embed_textures: bool = config_field("export.gltf_embed_textures")
+    gltf_quantize: bool = config_field("export.gltf_quantize")
+    blendshape_min_offset_mm: float = config_field("export.blendshape_min_offset_mm")
 
 
 class ExportStage(Stage):
