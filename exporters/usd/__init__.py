@@ -1,6 +1,6 @@
 """USD exporter: an `AvatarAsset` as a UsdSkel + UsdPreviewSurface asset with LOD variants.
 
-Importing this package registers the ``GanheadAvatarAPI`` schema plugin with usd-core; do it
+Importing this package registers the (no longer applied) ``GanheadAvatarAPI`` schema plugin; do it
 before any stage is opened in the process (see `exporters.usd.metadata`).
 """
 

@@ -2,7 +2,7 @@
 
 Layout (the contract with ``ganhead validate`` and the DCC importers)::
 
-    /<AssetId>                 SkelRoot, defaultPrim, kind=component, assetInfo, GanheadAvatarAPI,
+    /<AssetId>                 SkelRoot, defaultPrim, kind=component, assetInfo, extentsHint, ganhead:* metadata,
                                variantSet LOD = lod0..lodN (each holds Geom and Looks)
       /Skel                    Skeleton (+ SkelBindingAPI and skel:animationSource when animated)
         /Anim                  SkelAnimation (only when animated)
