@@ -27,7 +27,9 @@ A = make_stage("alpha", ("avatar",), ("a",))
 B = make_stage("beta", ("a",), ("b",))
 
 
-BUILTIN_NAMES = ["bake", "export", "extract", "fit", "head", "lod", "preview", "rig", "sample", "unwrap", "validate"]
+BUILTIN_NAMES = [
+    "bake", "export", "extract", "fit", "head", "lod", "preview", "read_codes", "rig", "sample", "unwrap", "validate"
+]  # fmt: skip
 MODEL_SIDE = ("extract", "lod", "unwrap", "bake", "rig", "export", "validate", "preview")
 
 
@@ -36,11 +38,12 @@ def test_builtin_stage_inventory():
     assert StageRegistry(entry_points=False).names() == BUILTIN_NAMES
     assert MODE_STAGES["head"] == ("head", "export", "validate", "preview")
     assert MODE_STAGES["sample"] == ("sample", *MODEL_SIDE) and MODE_STAGES["fit"] == ("fit", *MODEL_SIDE)
+    assert MODE_STAGES["codes"] == ("read_codes", *MODEL_SIDE)
     for name, cls in BUILTIN_STAGES.items():
         assert cls.name == name and cls.summary() and cls.version >= 1
 
 
-@pytest.mark.parametrize("mode", ["sample", "fit"])
+@pytest.mark.parametrize("mode", ["sample", "fit", "codes"])
 def test_model_side_graphs_run_in_the_order_their_inputs_give(mode: str):
     graph = StageGraph.build([BUILTIN_STAGES[n] for n in MODE_STAGES[mode]])
     assert graph.names == list(MODE_STAGES[mode])
