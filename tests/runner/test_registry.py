@@ -47,7 +47,7 @@ def test_builtin_stage_inventory():
 def test_model_side_graphs_run_in_the_order_their_inputs_give(mode: str):
     graph = StageGraph.build([BUILTIN_STAGES[n] for n in MODE_STAGES[mode]])
     assert graph.names == list(MODE_STAGES[mode])
-    assert graph.producers["codes"] == mode and graph.producers["asset"] == "rig"
+    assert graph.producers["codes"] == MODE_STAGES[mode][0] and graph.producers["asset"] == "rig"
     # a texture size or padding change (unwrap's settings) reruns from unwrap; a LOD budget change from lod
     assert graph.downstream("unwrap") == ["unwrap", "bake", "rig", "export", "validate", "preview"]
     assert graph.downstream("lod") == ["lod", *graph.downstream("unwrap")]
