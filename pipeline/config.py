@@ -101,9 +101,10 @@ class SourceSettings(_Section):
     )
     truncation: float = Field(
         DEFAULT_TRUNCATION,
-        gt=0.0,
+        ge=0.0,
         le=2.0,
-        description="Diversity factor: scales the latent distribution when sampling.",
+        description="Diversity factor: scales the latent distribution when sampling (0: the trained codes "
+        "themselves, or the mean for gaussian).",
     )
     sampler: Literal["mixture", "gaussian"] = Field(
         DEFAULT_SAMPLER,
@@ -220,13 +221,39 @@ class UsdExportSettings(_Section):
         "(DCC-safe); "
         "signed: one shape with signed weights.",
     )
+    up_axis: Literal["Y", "Z"] = Field(
+        "Y",
+        description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
+        "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
+    )
 
 
 class ExportSettings(_Section):
     """Asset files to write."""
 
     usd: UsdExportSettings = Field(default_factory=UsdExportSettings, description="USD output.")
-    gltf: bool = Field(True, description="Also write a glTF 2.0 binary (.glb) for engines.")
+    gltf: bool = Field(
+        True, description="Also write glTF 2.0 binaries for engines: <id>.glb (lod0) and <id>_lod1.glb ... per LOD."
+    )
+    gltf_embed_textures: bool = Field(
+        False,
+        description="Store the maps inside every glb (self-contained files) instead of referencing the "
+        "textures/ files the USD asset uses (each map then stored once per delivery).",
+    )
+    gltf_quantize: bool = Field(
+        True,
+        description="KHR_mesh_quantization: morph-target displacements as normalised int16 (0.03 mm steps, "
+        "half the bytes of the glb's largest part). On by default because Blender 5.0.1's importer reads it "
+        "(tested in CI); turn off for loaders without the extension.",
+    )
+    blendshape_min_offset_mm: float = Field(
+        0.05,
+        ge=0.0,
+        le=10.0,
+        description="Sparse blendshapes: a point is written in a shape only if it moves at least this much (mm) "
+        "at weight 1; stated in every file (ganhead:blendshapeMinOffset, asset.extras.ganhead) and checked by "
+        "ganhead validate. 0 keeps every non-zero offset.",
+    )
 
 
 class PreviewSettings(_Section):
@@ -451,3 +478,26 @@ def schema_text() -> str:
 def effective_yaml(config: Config) -> str:
     """The effective settings (defaults filled in) as YAML."""
     return yaml.safe_dump(json.loads(config.model_dump_json(by_alias=True)), sort_keys=False)
+
+
+def config_field(dotted: str) -> Any:
+    """A stage Settings field defined by the config key ``dotted`` (e.g. ``"lod.faces"``, ``"export.usd.format"``).
+
+    The default, the constraints and the description are the config model's, with the key appended
+    to the description, so a setting a config section feeds is written once, here::
+
+        class LodSettings(StageSettings):
+            faces: list[int] = config_field("lod.faces")
+
+    Raises:
+        KeyError: no such config key.
+    """
+    import copy
+
+    model: Any = Config
+    *sections, key = dotted.split(".")
+    for name in sections:
+        model = model.model_fields[name].annotation
+    info = copy.deepcopy(model.model_fields[key])
+    info.description = f"{(info.description or '').rstrip('.')} ({dotted})."
+    return info

@@ -32,7 +32,7 @@ class ValidateStage(Stage):
     """Validate the exported USD and glTF files; any error stops this avatar."""
 
     name = "validate"
-    version = 3
+    version = 4
     Settings = ValidateSettings
     inputs = ("files",)
     outputs = ("report",)
@@ -46,7 +46,8 @@ class ValidateStage(Stage):
 
         files = inputs["files"]
         folder = files.path
-        paths = [folder / files.meta[role] for role in ("usd", "glb") if files.meta.get(role)]
+        glbs = files.meta.get("glb_lods") or ([files.meta["glb"]] if files.meta.get("glb") else [])
+        paths = [folder / rel for rel in [files.meta.get("usd"), *glbs] if rel]
         # the files were written by this run's exporters: checked in this process, no child needed
         report = validate_paths(paths, suite=settings.suite, pxr_checks=settings.usd_checks, limits=None)
         prefix = str(folder) + "/"

@@ -46,6 +46,7 @@ def test_cli_builds_a_codes_folder_through_the_stage_graph(checkpoint, tmp_path)
     assert "z_shape: expected" in broken["error"] and "for this checkpoint" in broken["error"]
     usd, glb = out / "avatar_a" / "avatar_a.usdc", out / "avatar_a" / "avatar_a.glb"
     assert usd.is_file() and glb.is_file()
+    assert (out / "avatar_a" / "textures" / "avatar_a_lod1_normal.png").is_file()
     assert good["validation"]["passed"] is True and validate_paths([usd, glb]).passed
     asset = load_asset(out / good["artifacts"]["asset"]["path"])
     assert asset.metadata["seed"] == 5 and asset.metadata["source"] == "codes"  # the file's provenance

@@ -40,6 +40,8 @@ def godot_import(glb: Path, project: Path) -> dict:
     project.mkdir(parents=True)
     (project / "project.godot").write_text(PROJECT)
     shutil.copyfile(glb, project / "avatar.glb")
+    if (glb.parent / "textures").is_dir():  # the glb references the maps beside it (textures/<id>_<lod>_<role>.png)
+        shutil.copytree(glb.parent / "textures", project / "textures")
     shutil.copyfile(CHECK_SCRIPT, project / "godot_check.gd")
     env = {**os.environ, "LANG": "C.UTF-8", "LC_ALL": "C.UTF-8"}
     # --quit: scan and import the project's files, then leave (Godot 3.2 may abort while exiting
@@ -96,9 +98,14 @@ def test_godot_has_every_morph_target_as_a_blend_shape(godot_report):
 
 
 def test_godot_binds_both_textures_on_every_material(godot_report):
-    report, _gltf, entry = godot_report
+    """The albedo on every material, and the normal map wherever the glb has one (a flat map is left out)."""
+    report, gltf, entry = godot_report
     size = entry["lods"][0]["texture_size"]
+    materials = gltf["materials"]
+    has_normal = {m["name"]: "normalTexture" in materials[m["primitives"][0]["material"]] for m in gltf["meshes"]}
+    assert all(("normalTexture" in m) == (m.get("extras", {}).get("normalMap") == "texture") for m in gltf["materials"])
     for mesh in report["meshes"]:
         for mat in mesh["materials"]:
-            assert mat["albedo_texture"] and mat["normal_texture"], mesh["name"]
-            assert mat["albedo_size"] == [size, size] and mat["normal_size"] == [size, size]
+            assert mat["albedo_texture"] and mat["albedo_size"] == [size, size], mesh["name"]
+            if has_normal.get(mesh["name"], True):
+                assert mat["normal_texture"] and mat["normal_size"] == [size, size], mesh["name"]

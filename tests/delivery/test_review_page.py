@@ -29,6 +29,17 @@ from .conftest import REPO, artifact_dir, manifest
 VIEWER = "document.getElementById('viewer')"
 
 
+def glb_textures(path: Path) -> int:
+    """Distinct textures the glb's materials use (albedo, and the normal map unless it was flat)."""
+    glb = read_glb(path)
+    used = set()
+    for m in glb.json["materials"]:
+        for ref in (m.get("pbrMetallicRoughness", {}).get("baseColorTexture"), m.get("normalTexture")):
+            if ref is not None:
+                used.add(ref["index"])
+    return len(used)
+
+
 def glb_targets(path: Path) -> int:
     """Morph targets over every mesh of a glb (as the exporter wrote them)."""
     glb = read_glb(path)
@@ -97,7 +108,7 @@ def test_review_page_in_chromium(review_out: Path, tmp_path: Path):
         assert browser.wait_for("document.querySelector('#card-avatar_00000 img.thumb').naturalWidth") == 64
         browser.screenshot(artifact_dir("review_page.png", tmp_path))
 
-        # every card's viewer loads its glb: the skeleton, every morph target, both textures
+        # every card's viewer loads its glb: the skeleton, every morph target, every texture it uses
         for a in m["avatars"]:
             browser.evaluate(f"document.querySelector('#card-{a['id']} .view3d').click()")
             state = browser.wait_for(
@@ -107,7 +118,8 @@ def test_review_page_in_chromium(review_out: Path, tmp_path: Path):
             assert state == "loaded", info
             assert info["bones"] == "jaw,left_eye,neck,right_eye,root"
             assert int(info["morphs"]) == glb_targets(review_out / a["files"]["glb"])
-            assert int(info["meshes"]) == len(a["params"]["parts"]) and int(info["textures"]) == 2
+            assert int(info["meshes"]) == len(a["params"]["parts"])
+            assert int(info["textures"]) == glb_textures(review_out / a["files"]["glb"]) >= 1
             n_sliders = browser.evaluate("document.querySelectorAll('#morphs input[type=range]').length")
             assert n_sliders == int(info["morphs"])
 

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from exporters.gltf import export_glb
+from exporters.textures import write_image
 from exporters.usd import export_usd
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, split_parts
@@ -33,8 +34,17 @@ JAW_ANGLE = 0.3  # radians
 
 
 def build_asset(folder: Path) -> AvatarAsset:
-    """The asset under test: the embedded MakeHuman head with a random identity, two LODs."""
-    return head_asset(load_head_model(), folder / "textures", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    """The asset under test: the embedded MakeHuman head with a random identity, two LODs.
+
+    Head mode bakes flat normal maps, which the exporters leave out; this asset gets a rippled
+    one (raw PNG) so the normal-map path through Blender is tested too.
+    """
+    asset = head_asset(load_head_model(), folder / "textures", betas_seed=1, lod_face_budgets=[2000], texture_size=64)
+    v = np.linspace(0.0, 2.0 * np.pi, 64)
+    ripple = np.stack(np.broadcast_arrays(0.5 + 0.1 * np.sin(v)[None, :], np.full((64, 1), 0.5), 0.98), axis=-1)
+    for lod in asset.lods:
+        lod.textures["normal"] = write_image(ripple, folder / "textures" / f"{lod.name}_ripple.png", color_space="raw")
+    return asset
 
 
 def demo_sequence(n_frames: int = 10) -> FlameSequence:
@@ -134,7 +144,7 @@ def test_animated_usd_plays_in_blender_as_the_reference_deformation(tmp_path):
     """Frame range and actions arrive, and Blender's evaluated mesh matches the pipeline's own LBS."""
     asset = build_asset(tmp_path)
     sequence = demo_sequence()
-    usd = export_usd(asset, tmp_path / "anim" / f"{asset.asset_id}.usdc", animation=sequence)
+    usd = export_usd(asset, tmp_path / "anim" / f"{asset.asset_id}.usdc", animation=sequence, min_offset=0.0)
     frames = [0, 4, 9]
     report = run_blender_check(usd, "--frames", ",".join(map(str, frames)))
     anim = report["animation"]
@@ -168,7 +178,7 @@ def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(t
     """The engine deliverable through a real glTF client (Blender's Khronos importer)."""
     asset = build_asset(tmp_path)
     sequence = demo_sequence()
-    glb = export_glb(asset, tmp_path / "glb" / f"{asset.asset_id}.glb", animation=sequence)
+    glb = export_glb(asset, tmp_path / "glb" / f"{asset.asset_id}.glb", animation=sequence, min_offset=0.0)
     frames = [0, 4, 9]
     report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
     assert {b["name"] for b in report["bones"]} == set(JOINT_NAMES)
@@ -184,6 +194,24 @@ def test_glb_imports_into_blender_rigged_and_playing_the_reference_deformation(t
     assert report["jaw_test"]["dominant_max_m"] > 0.002 and report["jaw_test"]["free_max_m"] < 1e-6
     worst = reference_deviation(report, asset, sequence, frames)
     assert worst < 1e-5, f"Blender's glTF import deviates from the reference LBS by {worst * 1000:.4f} mm"
+
+
+def test_quantized_glb_imports_into_blender_with_the_same_rig(tmp_path):
+    """KHR_mesh_quantization (int16 morph targets) through Blender's importer: same shape keys, same motion.
+
+    This is what ``export.gltf_quantize`` defaults on for: each of the 224 targets may be off by
+    half a step (0.015 mm) per component, so the animated points stay within a few hundredths of a mm.
+    """
+    asset = build_asset(tmp_path)
+    sequence = demo_sequence()
+    glb = export_glb(asset, tmp_path / "q" / f"{asset.asset_id}.glb", animation=sequence, min_offset=0.0, quantize=True)
+    frames = [0, 4, 9]
+    report = run_blender_check(glb, "--frames", ",".join(map(str, frames)))
+    keys = [k["name"] for k in report["shape_keys"] if k["name"] != report["basis"]]
+    assert keys == [n for s in skin_part(asset).mesh.blendshapes for n in split_names(s)]
+    assert report["jaw_test"]["dominant_max_m"] > 0.002
+    worst = reference_deviation(report, asset, sequence, frames)
+    assert worst < 1e-4, f"the quantised glb deviates from the reference LBS by {worst * 1000:.4f} mm in Blender"
 
 
 def split_names(shape) -> list[str]:

@@ -61,8 +61,8 @@ def _png_header_only(width: int, height: int) -> bytes:
 
 def _retexture(usda: Path, new: str) -> None:
     text = usda.read_text()
-    assert "@./textures/lod0_albedo.png@" in text
-    usda.write_text(text.replace("@./textures/lod0_albedo.png@", f"@{new}@"))
+    assert "@./textures/toy_lod0_albedo.png@" in text
+    usda.write_text(text.replace("@./textures/toy_lod0_albedo.png@", f"@{new}@"))
 
 
 # --- USD -----------------------------------------------------------------------------------
@@ -90,7 +90,7 @@ def test_a_mesh_without_material_fails_avatar_complete(copy_export):
 def test_textures_outside_the_asset_or_not_regular_files_are_refused_unopened(copy_export, tmp_path, where):
     usda = copy_export("usda")
     outside = tmp_path / "outside.png"
-    outside.write_bytes((usda.parent / "textures" / "lod0_albedo.png").read_bytes())
+    outside.write_bytes((usda.parent / "textures" / "toy_lod0_albedo.png").read_bytes())
     authored = {
         "absolute": str(outside),
         "dotdot": "../outside.png",
@@ -129,7 +129,7 @@ def test_a_search_path_allows_textures_there(copy_export, tmp_path):
     usda = copy_export("usda")
     library = tmp_path / "library"
     library.mkdir()
-    (library / "shared.png").write_bytes((usda.parent / "textures" / "lod0_albedo.png").read_bytes())
+    (library / "shared.png").write_bytes((usda.parent / "textures" / "toy_lod0_albedo.png").read_bytes())
     _retexture(usda, str(library / "shared.png"))
     report = validate_paths([usda], pxr_checks=False, search_paths=[library])
     assert not any("Refused" in i or "ReferencedFiles" in i for i in _ids(report, usda))
@@ -168,7 +168,7 @@ def test_nan_in_an_unselected_non_lod_variant_fails(copy_export):
 
 def test_a_20000_squared_texture_is_refused_from_its_header(copy_export):
     usda = copy_export("usda")
-    (usda.parent / "textures" / "lod0_albedo.png").write_bytes(_png_header_only(20000, 20000))
+    (usda.parent / "textures" / "toy_lod0_albedo.png").write_bytes(_png_header_only(20000, 20000))
     report = validate_paths([usda], pxr_checks=False, limits=ValidationLimits(memory_mb=1024))
     assert "ganhead:TexturesResolve.TextureTooLarge" in _ids(report, usda)
 

@@ -21,6 +21,10 @@ BUILTIN_RULES = [
     "ganhead:StPrimvarLayout",
     "ganhead:UVsInRange",
     "ganhead:TriangleBudget",
+    "ganhead:IndexedPrimvars",
+    "ganhead:ZeroAreaFaces",
+    "ganhead:ManifoldParts",
+    "ganhead:NormalsMatchGeometry",
     "ganhead:SkeletonJoints",
     "ganhead:JointInfluencesConsistent",
     "ganhead:JointIndicesInRange",
@@ -30,6 +34,7 @@ BUILTIN_RULES = [
     "ganhead:BlendShapeNames",
     "ganhead:SplitWeightsInRange",
     "ganhead:ProbePoses",
+    "ganhead:SparseBlendshapes",
     "ganhead:AvatarParts",
     "ganhead:AvatarComplete",
     "ganhead:FiniteInAllVariants",
@@ -40,6 +45,7 @@ BUILTIN_RULES = [
     "ganhead:GlbSkinnedMesh",
     "ganhead:GlbMorphTargets",
     "ganhead:GlbSplitWeightsInRange",
+    "ganhead:GlbSparseMorphTargets",
 ]
 
 
