@@ -361,13 +361,13 @@ class _FoldedNets:
         return weights, expr, pose
 
     def expression_gate(self, x_n: torch.Tensor) -> torch.Tensor:
-        """(n,) 1 − p(hair) − p(clothing) (`GANHead.expression_gate`); 1 without a part head."""
+        """(n,) (1 − p(hair) − p(clothing)) × reach (`GANHead.expression_gate`); 1 without a part head."""
         if self.part_layers is None:
             return torch.ones(x_n.shape[0], dtype=x_n.dtype)
         _, f_s = self.occupancy(x_n)
         assert f_s is not None
         probs = torch.softmax(self.part(f_s), dim=-1)
-        return (1.0 - probs[:, 3] - probs[:, 4]).clamp(0.0, 1.0)
+        return (1.0 - probs[:, 3] - probs[:, 4]).clamp(0.0, 1.0) * self.model.expression_reach(x_n)
 
 
 SCLERA = np.array([0.88, 0.86, 0.83])

@@ -13,7 +13,9 @@ given at construction (its sha256 is `head_model_sha256`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -34,6 +36,8 @@ from pipeline.model.presets import Preset, get_preset
 from pipeline.model.template_prior import TemplatePrior, face_atlas, template_surface
 
 UV_PROXIMITY_M = 0.003  # the UV colour path fades out over this distance from the template, metres
+EXPRESSION_REACH_MM = (4.0, 6.0)  # the expression gate's falloff outside the template skin, mm
+EXPRESSION_ACTIVITY = (0.02, 0.10)  # FLAME's relative expression motion below which E fades out (0 → 1)
 
 
 @dataclass
@@ -126,6 +130,7 @@ class GANHead(nn.Module):
         self.normal_net = NormalNetwork(preset.normal, preset.dim_detail, preset.feature_dim)
         self.color_net = ColorNetwork(preset.color, preset.dim_color, preset.feature_dim, preset.normal_feature_dim)
         self.deformer = Deformer(head_model, preset, frame)
+        self._activity: tuple[Any, np.ndarray] | None = None  # `_expression_activity`'s tree, built on first use
         self.z_shape = nn.Embedding(n_codes, preset.dim_shape)
         self.z_detail = nn.Embedding(n_codes, preset.dim_detail)
         self.z_color = nn.Embedding(n_codes, preset.dim_color)
@@ -248,15 +253,52 @@ class GANHead(nn.Module):
         return OccupancyOutput(logit=logit, feature=result.feature)
 
     def expression_gate(self, x_n: torch.Tensor, volume: torch.Tensor) -> torch.Tensor:
-        """(B, N) weight of the expression bases at neutral points: 1 − p(hair) − p(clothing).
+        """(B, N) weight of the expression bases at neutral points: (1 − p(hair) − p(clothing)) × reach.
 
         Expressions move the face, not what lies on the head: an asset scales E by this gate
-        (hair and clothing keep their skinning weights and follow the joints). 1 without a part head.
+        (hair and clothing keep their skinning weights and follow the joints). With the template
+        prior, the gate also falls from 1 to 0 between `EXPRESSION_REACH_MM` outside the template's
+        skin, so hair the part head takes for skin (bangs over the brows) does not follow the brows.
+        1 without a part head.
         """
         if self.part_net is None:
             return torch.ones(x_n.shape[:-1], dtype=x_n.dtype, device=x_n.device)
         probs = torch.softmax(self.part_logits(self.occupancy(x_n, volume).feature), dim=-1)
-        return (1.0 - probs[..., 3] - probs[..., 4]).clamp(0.0, 1.0)
+        return (1.0 - probs[..., 3] - probs[..., 4]).clamp(0.0, 1.0) * self.expression_reach(x_n)
+
+    def expression_reach(self, x_n: torch.Tensor) -> torch.Tensor:
+        """(...) where expressions may act at neutral (..., 3) points: 1 without the template prior.
+
+        Falls from 1 to 0 between `EXPRESSION_REACH_MM` outside the template's skin (hair the part
+        head takes for skin, such as bangs over the brows, stays put), times `_expression_activity`.
+        """
+        if self.template_prior is None:
+            return torch.ones(x_n.shape[:-1], dtype=x_n.dtype, device=x_n.device)
+        outside = -self.template_prior.logit(x_n)  # ≈ millimetres outside the template skin, saturating at 6
+        reach = (EXPRESSION_REACH_MM[1] - outside) / (EXPRESSION_REACH_MM[1] - EXPRESSION_REACH_MM[0])
+        return reach.clamp(0.0, 1.0) * self._expression_activity(x_n)
+
+    def _expression_activity(self, x_n: torch.Tensor) -> torch.Tensor:
+        """(B, N) in [0, 1]: how much FLAME's own expressions move the template near each neutral point.
+
+        The mean over the 4 nearest template vertices of ‖∂v/∂ψ‖ (Frobenius over the 50 ψ), relative to
+        the template's 99th percentile, mapped from `EXPRESSION_ACTIVITY` (0 → 1): the scalp, the back of
+        the head and the shoulders, which FLAME's expressions leave still, stay still here too.
+        """
+        if self._activity is None:
+            from scipy.spatial import cKDTree
+
+            flame = self.deformer.flame
+            dirs = flame.shapedirs[:, :, flame.n_shape :].detach().cpu().double().numpy()
+            norm = np.sqrt((dirs**2).sum(axis=(1, 2)))
+            norm = norm / max(float(np.percentile(norm, 99)), 1e-12)
+            self._activity = (cKDTree(flame.v_template.detach().cpu().double().numpy()), norm)
+        tree, norm = self._activity
+        points = x_n.detach().reshape(-1, 3).cpu().double().numpy()
+        _, nearest = tree.query(points, k=4)
+        lo, hi = EXPRESSION_ACTIVITY
+        active = np.clip((norm[nearest].mean(axis=1) - lo) / (hi - lo), 0.0, 1.0)
+        return torch.from_numpy(active).to(dtype=x_n.dtype, device=x_n.device).reshape(x_n.shape[:-1])
 
     def part_logits(self, shape_feature: torch.Tensor) -> torch.Tensor:
         """(B, N, F_s) G feature → (B, N, part_classes) part logits (`pipeline.asset.AVATAR_PARTS`).

@@ -82,7 +82,7 @@ class RigStage(Stage):
     """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
 
     name = "rig"
-    version = 2
+    version = 3
     Settings = RigSettings
     inputs = ("codes", "surface", "lods", "uvs", "textures")
     outputs = ("asset",)
