@@ -145,7 +145,8 @@ def test_exported_head_skins_like_numpy(asset, tmp_path):
     for f in (0, 4, 9):
         got = usdskel_points(stage, 1 + f)["/head/Geom/Head"]
         ours = skin_lod(asset.lods[0], asset.skeleton, seq.pose[f], seq.expression[f])
-        assert np.abs(got - ours).max() < 1e-5
+        # blendshape offsets under export.blendshape_min_offset_mm (0.05 mm) are not written
+        assert np.abs(got - ours).max() < 5e-5
 
 
 def test_bad_arguments_are_user_errors(model, tmp_path):
@@ -217,7 +218,8 @@ def test_embedded_head_glb_has_one_mesh_per_part_sharing_the_textures(tmp_path):
     assert {m["extras"]["part"] for m in meshes.values()} == {"skin", "left_eye", "right_eye"}
     names = {gltf["materials"][m["primitives"][0]["material"]]["name"] for m in meshes.values()}
     assert names == {"Skin", "Eyes"}
-    assert len(gltf["images"]) == 2  # albedo and normal, embedded once for all parts
+    # the albedo, shared by all parts; head mode's normal map is flat, so it is left out (#15)
+    assert [image["name"] for image in gltf["images"]] == ["lod0_albedo"]
     skinned = [n for n in gltf["nodes"] if "mesh" in n]
     assert len(skinned) == 3 and all(n["skin"] == 0 for n in skinned)
     weights_channels = [c for c in gltf["animations"][0]["channels"] if c["target"]["path"] == "weights"]

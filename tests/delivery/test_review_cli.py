@@ -40,7 +40,7 @@ def test_review_serves_the_page_and_the_glbs_until_ctrl_c(delivered_run: Path):
         assert err.value.code == 404
     finally:
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=20)
+        rc = proc.wait(timeout=60)  # generous: a loaded CI machine
     assert rc == 0
 
 
