@@ -5,6 +5,7 @@ Register with ``app.add_typer(review.app)``.
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import typer
@@ -35,6 +36,8 @@ def review(
     except OSError as err:
         raise UserError(f"--port {port}: cannot serve on 127.0.0.1:{port}: {err.strerror or err}") from None
     url = server_url(server) + REVIEW_FILE
+    # Ctrl-C stops the server even when started from a shell that ignores SIGINT (background jobs, nohup)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     typer.echo(f"serving {out} at {url} (Ctrl-C stops)", err=False)
     if open_browser:
         import webbrowser
