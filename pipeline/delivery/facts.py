@@ -16,7 +16,6 @@ File sizes are not read here: `file_sizes` takes them from the manifest's file l
 
 from __future__ import annotations
 
-import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -128,28 +127,13 @@ def _skin_tone(prim: Any) -> dict[str, Any] | None:
 
 
 def _bound_albedo(prim: Any) -> np.ndarray | None:
-    """(H, W, 3) uint8 of the sRGB ``UsdUVTexture`` in the material bound to ``prim``, or None."""
-    from PIL import Image
-    from pxr import Ar, Usd, UsdShade
+    """The prim's sRGB albedo (`exporters.usd.albedo.bound_albedo`), None when it has none or it does not resolve."""
+    from exporters.usd.albedo import bound_albedo
 
-    material = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
-    if not material:
+    try:
+        return bound_albedo(prim)
+    except FileNotFoundError:
         return None
-    for shader_prim in Usd.PrimRange(material.GetPrim()):
-        shader = UsdShade.Shader(shader_prim)
-        if not shader or shader.GetIdAttr().Get() != "UsdUVTexture":
-            continue
-        space = shader.GetInput("sourceColorSpace")
-        file_input = shader.GetInput("file")
-        if not (space and space.Get() == "sRGB" and file_input):
-            continue
-        resolved = file_input.Get().resolvedPath
-        asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved)) if resolved else None
-        if asset is None:
-            return None
-        with Image.open(io.BytesIO(bytes(asset.GetBuffer()))) as img:
-            return np.asarray(img.convert("RGB"), dtype=np.uint8)
-    return None
 
 
 def file_sizes(out: Path, files: Mapping[str, Any]) -> dict[str, int]:

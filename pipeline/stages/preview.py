@@ -11,7 +11,6 @@ user will import. The batch's contact sheet is made by the runner from these thu
 
 from __future__ import annotations
 
-import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,26 +91,17 @@ def read_lod0(usd_path: Path) -> dict[str, np.ndarray]:
 
 
 def _bound_albedo(usd_path: Path, prim: Any) -> np.ndarray | None:
-    """(H, W, 3) uint8 sRGB albedo of the material bound to ``prim``, or None."""
-    from PIL import Image
-    from pxr import Ar, Usd, UsdShade
+    """(H, W, 3) uint8 sRGB albedo of the material bound to ``prim``, or None (`exporters.usd.albedo`).
 
-    material = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
-    if not material:
-        return None
-    for shader_prim in Usd.PrimRange(material.GetPrim()):
-        shader = UsdShade.Shader(shader_prim)
-        if not shader or shader.GetIdAttr().Get() != "UsdUVTexture":
-            continue
-        space = shader.GetInput("sourceColorSpace")
-        if space and space.Get() == "sRGB":
-            resolved = shader.GetInput("file").Get().resolvedPath
-            asset = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved)) if resolved else None
-            if asset is None:
-                raise ValueError(f"{usd_path}: {shader_prim.GetPath()}: albedo texture does not resolve")
-            with Image.open(io.BytesIO(bytes(asset.GetBuffer()))) as img:
-                return np.asarray(img.convert("RGB"), dtype=np.uint8)
-    return None
+    Raises:
+        ValueError: the albedo texture does not resolve.
+    """
+    from exporters.usd.albedo import bound_albedo
+
+    try:
+        return bound_albedo(prim)
+    except FileNotFoundError as err:
+        raise ValueError(f"{usd_path}: {err}: albedo texture does not resolve") from None
 
 
 class PreviewStage(Stage):
