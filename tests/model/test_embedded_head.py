@@ -274,7 +274,7 @@ def test_face_mask_covers_the_face_only(m: dict[str, np.ndarray], lm: dict[str, 
 
 
 def test_rebuild_is_byte_identical(tmp_path: Path) -> None:
-    """The committed npz is exactly what the build script makes from the anny wheel.
+    """The committed npz is what the build script makes from the anny wheel, up to float round-off.
 
     CI downloads the wheel (.ci/run sets ANNY_WHEEL) and fails without it; elsewhere it skips.
     """
@@ -291,4 +291,16 @@ def test_rebuild_is_byte_identical(tmp_path: Path) -> None:
         missing_tool("ANNY_WHEEL is not set: point it at `pip download --no-deps anny==0.6.2` (.ci/run does)")
     out = tmp_path / "head_model.npz"
     assert main(["--wheel", os.environ["ANNY_WHEEL"], "--out", str(out)]) == 0
-    assert out.read_bytes() == NPZ.read_bytes()
+    rebuilt, committed = np.load(out, allow_pickle=False), np.load(NPZ, allow_pickle=False)
+    assert sorted(rebuilt.files) == sorted(committed.files)
+    for key in committed.files:
+        new, old = rebuilt[key], committed[key]
+        assert (new.dtype, new.shape) == (old.dtype, old.shape), key
+        if new.dtype.kind == "f":
+            # BLAS kernels differ between CPUs in the last bits of a sum (7e-12 m in the float64
+            # shapedirs, one float32 ulp in J_regressor on one dev VM); more is a real change.
+            scale = max(1.0, float(np.abs(old).max(initial=0.0)))
+            atol = scale * max(1e-9, 4 * float(np.finfo(old.dtype).eps))
+            np.testing.assert_allclose(new, old, rtol=0, atol=atol, err_msg=key)
+        else:
+            assert np.array_equal(new, old), key
