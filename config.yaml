@@ -1,5 +1,6 @@
 # ganhead batch job: the default runs on the embedded model with no downloads.
-# Every key is documented in schemas/config.schema.json (generated from pipeline/config.py);
+# Every key is documented in docs/config.md and schemas/config.schema.json (both generated from
+# the stages' Settings and pipeline/config.py: `ganhead config docs`, `ganhead config schema`);
 # `ganhead config check config.yaml` prints the effective settings.
 # yaml-language-server: $schema=schemas/config.schema.json
 batch:

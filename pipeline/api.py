@@ -4,7 +4,8 @@ This module changes least: names are added, never removed or changed without a d
 
 - `Stage`, `StageSettings`, `StageContext`, `StageFailed`, `Artifact`, `AvatarSpec`: write a
   pipeline stage (`pipeline.runner.stage`) and register it under the ``ganhead.stages``
-  entry-point group.
+  entry-point group; `ConfigFieldError` points a Settings validator's error below a field,
+  `shared_field` reuses another Settings model's field (its default, checks and description).
 - `AvatarAsset` (and its parts): the one hand-off between the model side and the exporters.
 - `Issue`, `Severity`, `rule`, `AppliesTo`, `UsdAsset`, `GlbAsset`: write a validation rule
   (`pipeline.validation`) and register it under ``ganhead.rules``; `RuleRegistry` and
@@ -17,7 +18,16 @@ README.md "Extending the pipeline" shows a complete plug-in package.
 from __future__ import annotations
 
 from pipeline.asset import AVATAR_PARTS, AvatarAsset, BlendShape, LodMesh, PartMesh, RigMaps, Skeleton, split_parts
-from pipeline.runner.stage import Artifact, AvatarSpec, Stage, StageContext, StageFailed, StageSettings
+from pipeline.runner.stage import (
+    Artifact,
+    AvatarSpec,
+    ConfigFieldError,
+    Stage,
+    StageContext,
+    StageFailed,
+    StageSettings,
+    shared_field,
+)
 from pipeline.validation import AppliesTo, Issue, RuleRegistry, Severity, rule, validate_paths
 from pipeline.validation.context import GlbAsset, UsdAsset
 
@@ -28,6 +38,7 @@ __all__ = [
     "AvatarAsset",
     "AvatarSpec",
     "BlendShape",
+    "ConfigFieldError",
     "GlbAsset",
     "Issue",
     "LodMesh",
@@ -42,6 +53,7 @@ __all__ = [
     "StageSettings",
     "UsdAsset",
     "rule",
+    "shared_field",
     "split_parts",
     "validate_paths",
 ]

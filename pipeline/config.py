@@ -1,7 +1,14 @@
-"""The batch-job configuration (``config.yaml``): the single definition of every setting.
+"""The batch-job configuration (``config.yaml``), assembled from the stages' own Settings.
 
-``schemas/config.schema.json`` is generated from these models (``ganhead config schema``), so
-editors can complete and check config files. Unknown keys are errors. YAML is read with
+A section of ``config.yaml`` is either the runner's (``batch``, ``model``, ``source``, ``stages``,
+``executor``: defined here) or a built-in stage's: the stage names it in `Stage.section` and its
+``Settings`` *is* the section (``fit``, ``extract``, ``lod``, ``bake``, ``export``, ``validate``,
+``preview``). `config_model` puts them together, so each setting's default, type, constraints and
+description are written once, in the stage that uses it, and feed validation, ``ganhead config
+check``, the JSON schema (``schemas/config.schema.json``, `config_schema`, which also lists each
+registered stage's ``stages.settings.<name>``, plug-ins included) and the help of CLI options
+(`config_help`). A stage that needs a setting another stage's section owns copies that field
+(`pipeline.runner.stage.shared_field`). Unknown keys are errors. YAML is read with
 ``yaml.safe_load`` only; the config never names Python classes.
 """
 
@@ -9,29 +16,34 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from pipeline.errors import UserError
+from pipeline.model.samplers import DEFAULT_SAMPLER, DEFAULT_TRUNCATION, SAMPLERS
+from pipeline.runner.stage import ConfigFieldError, Stage, shared_field
+from pipeline.stages import BUILTIN_STAGES
+from pipeline.stages.sample import SampleSettings
 
-SAMPLERS = ("mixture", "gaussian")  # how new avatars' codes are drawn (`pipeline.model.sampling`)
-DEFAULT_SAMPLER = "mixture"
-DEFAULT_TRUNCATION = 0.7  # t of `ganhead run`, `ganhead sample` and `ganhead eval generate`
+__all__ = [
+    "DEFAULT_SAMPLER",
+    "DEFAULT_TRUNCATION",
+    "SAMPLERS",
+    "Config",
+    "ConfigFieldError",
+    "config_from_dict",
+    "config_help",
+    "config_model",
+    "config_schema",
+    "load_config",
+]
 
 SCHEMA_PATH = Path("schemas") / "config.schema.json"  # relative to the repository root
 ID_DIGITS = 5  # avatar ids are <prefix>_<index>, the index zero-padded to this width (count ≤ 100000)
-
-
-class ConfigFieldError(ValueError):
-    """A validation error that points below the field it was raised on (e.g. a list index)."""
-
-    def __init__(self, subpath: str, message: str) -> None:
-        super().__init__(message)
-        self.subpath = subpath
-        self.message = message
 
 
 class _Section(BaseModel):
@@ -87,7 +99,7 @@ class ModelSettings(_Section):
 
 
 class SourceSettings(_Section):
-    """Where each avatar comes from."""
+    """Where each avatar comes from (the sampling knobs are the ``sample`` stage's)."""
 
     mode: Literal["sample", "fit", "head", "codes"] = Field(
         "sample",
@@ -99,18 +111,8 @@ class SourceSettings(_Section):
         default_factory=list,
         description="Codes files, or folders of <id>/<id>_codes.safetensors|npz, to build (mode: codes).",
     )
-    truncation: float = Field(
-        DEFAULT_TRUNCATION,
-        ge=0.0,
-        le=2.0,
-        description="Diversity factor: scales the latent distribution when sampling (0: the trained codes "
-        "themselves, or the mean for gaussian).",
-    )
-    sampler: Literal["mixture", "gaussian"] = Field(
-        DEFAULT_SAMPLER,
-        description="mixture: noise around the trained codes, a crowd covers them all (every hair family and "
-        "skin tone) before one repeats; gaussian: the paper's per-dimension Gaussian over the codes.",
-    )
+    truncation: float = shared_field(SampleSettings, "truncation")
+    sampler: Literal["mixture", "gaussian"] = shared_field(SampleSettings, "sampler")
 
     @model_validator(mode="after")
     def _scans_for_fit(self) -> SourceSettings:
@@ -119,158 +121,6 @@ class SourceSettings(_Section):
         if self.mode == "codes" and not self.codes:
             raise ConfigFieldError("codes", "mode 'codes' needs at least one codes file or folder")
         return self
-
-
-class FitSettings(_Section):
-    """Fitting GANHead to scans (source.mode fit, paper eq. 16)."""
-
-    steps: int = Field(150, ge=0, le=100_000, description="Adam steps of the geometry phase (z_shape, β, θ, ψ).")
-    appearance_steps: int = Field(
-        150, ge=0, le=100_000, description="Adam steps of the appearance phase (z_detail, z_color)."
-    )
-    refine_flame: bool = Field(True, description="Also optimise the FLAME-layout β, θ, ψ (else keep the scan's fit).")
-    points: int = Field(
-        20_000, ge=100, le=2_000_000, description="Samples per set prepared from each scan (occupancy, surface)."
-    )
-    batch: int = Field(
-        2000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
-    )
-    flame_iterations: int = Field(
-        400, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
-    )
-    albedo: Literal["scan", "model"] = Field(
-        "scan",
-        description="Where a fitted avatar's albedo and detail normals come from: projected from the scan itself "
-        "(scan) or the model's T and N (model). Skeleton, weights and blendshapes always come from the learned bases.",
-    )
-
-
-class ExtractSettings(_Section):
-    """Canonical mesh extraction (MISE + marching cubes)."""
-
-    resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis.")
-    mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE grid resolution per axis.")
-
-    @model_validator(mode="after")
-    def _start_below_final(self) -> ExtractSettings:
-        if self.mise_start > self.resolution:
-            raise ConfigFieldError(
-                "mise_start",
-                f"must not exceed extract.resolution (got {self.mise_start} > {self.resolution})",
-            )
-        return self
-
-
-def _strictly_decreasing(values: list[int], name: str) -> list[int]:
-    for i in range(1, len(values)):
-        if values[i] >= values[i - 1]:
-            raise ConfigFieldError(
-                f"[{i}]",
-                f"must be smaller than {name}[{i - 1}] (got {values[i]} >= {values[i - 1]})",
-            )
-    return values
-
-
-class LodSettings(_Section):
-    """Levels of detail: triangle budgets, finest first."""
-
-    faces: list[int] = Field(
-        default_factory=lambda: [30000, 10000, 3000, 800],
-        min_length=1,
-        max_length=8,
-        description="Triangle budget per LOD, strictly decreasing (lod0 first).",
-    )
-
-    @field_validator("faces")
-    @classmethod
-    def _decreasing(cls, v: list[int]) -> list[int]:
-        for i, n in enumerate(v):
-            if n < 16:
-                raise ConfigFieldError(f"[{i}]", f"must be at least 16 triangles (got {n})")
-        return _strictly_decreasing(v, "lod.faces")
-
-
-class BakeSettings(_Section):
-    """Texture baking."""
-
-    texture_sizes: list[int] = Field(
-        default_factory=lambda: [2048, 1024, 512, 256],
-        min_length=1,
-        max_length=8,
-        description="Texture size in pixels per LOD (a power of two), one per lod.faces entry.",
-    )
-    format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format.")
-    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, in pixels.")
-
-    @field_validator("texture_sizes")
-    @classmethod
-    def _powers_of_two(cls, v: list[int]) -> list[int]:
-        for i, n in enumerate(v):
-            if n < 16 or n > 8192 or n & (n - 1):
-                raise ConfigFieldError(f"[{i}]", f"must be a power of two between 16 and 8192 (got {n})")
-        return v
-
-
-class UsdExportSettings(_Section):
-    """USD output."""
-
-    format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format of the asset.")
-    blendshape_weights: Literal["split", "signed"] = Field(
-        "split",
-        description="split: each signed FLAME shape becomes _pos/_neg shapes with weights in [0, 1] "
-        "(DCC-safe); "
-        "signed: one shape with signed weights.",
-    )
-    up_axis: Literal["Y", "Z"] = Field(
-        "Y",
-        description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
-        "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
-    )
-
-
-class ExportSettings(_Section):
-    """Asset files to write."""
-
-    usd: UsdExportSettings = Field(default_factory=UsdExportSettings, description="USD output.")
-    gltf: bool = Field(
-        True, description="Also write glTF 2.0 binaries for engines: <id>.glb (lod0) and <id>_lod1.glb ... per LOD."
-    )
-    gltf_embed_textures: bool = Field(
-        False,
-        description="Store the maps inside every glb (self-contained files) instead of referencing the "
-        "textures/ files the USD asset uses (each map then stored once per delivery).",
-    )
-    gltf_quantize: bool = Field(
-        True,
-        description="KHR_mesh_quantization: morph-target displacements as normalised int16 (0.03 mm steps, "
-        "half the bytes of the glb's largest part). On by default because Blender 5.0.1's importer reads it "
-        "(tested in CI); turn off for loaders without the extension.",
-    )
-    blendshape_min_offset_mm: float = Field(
-        0.05,
-        ge=0.0,
-        le=10.0,
-        description="Sparse blendshapes: a point is written in a shape only if it moves at least this much (mm) "
-        "at weight 1; stated in every file (ganhead:blendshapeMinOffset, asset.extras.ganhead) and checked by "
-        "ganhead validate. 0 keeps every non-zero offset.",
-    )
-
-
-class PreviewSettings(_Section):
-    """Thumbnails and the contact sheet."""
-
-    enabled: bool = Field(True, description="Render a thumbnail per avatar and a contact sheet.")
-    size: int = Field(256, ge=64, le=2048, description="Thumbnail size in pixels.")
-
-
-class ValidateSettings(_Section):
-    """Validation of every exported asset (a failure stops that avatar's later stages)."""
-
-    suite: str | None = Field(
-        None,
-        description="Comma-separated rule keywords as for `ganhead validate --suite` (e.g. ci); empty: every rule.",
-    )
-    usd_checks: bool = Field(True, description="Also run OpenUSD's own validators (the usdchecker equivalent).")
 
 
 class StagesSettings(_Section):
@@ -284,8 +134,7 @@ class StagesSettings(_Section):
     settings: dict[str, dict[str, Any]] = Field(
         default_factory=dict,
         description="Settings per stage name, checked against that stage's own Settings model: a plug-in "
-        "stage's settings, or fields of a built-in stage that have no config key (e.g. extract.margin, "
-        "extract.near, extract.dilation, bake.sample_at), applied over its config section.",
+        "stage's settings, or fields of a built-in stage applied over its config section.",
     )
 
     @field_validator("extra")
@@ -309,33 +158,94 @@ class ExecutorSettings(_Section):
     )
 
 
-class Config(_Section):
-    """A ganhead batch job."""
+# the runner's sections: (model, description), before and after the stages' sections
+RUNNER_SECTIONS_FIRST: dict[str, tuple[type[BaseModel], str]] = {
+    "batch": (BatchSettings, "Avatars to make."),
+    "model": (ModelSettings, "Head model and checkpoint."),
+    "source": (SourceSettings, "Sample or fit."),
+}
+RUNNER_SECTIONS_LAST: dict[str, tuple[type[BaseModel], str]] = {
+    "stages": (StagesSettings, "Plug-in stages."),
+    "executor": (ExecutorSettings, "Execution."),
+}
 
-    batch: BatchSettings = Field(default_factory=BatchSettings, description="Avatars to make.")
-    model: ModelSettings = Field(default_factory=ModelSettings, description="Head model and checkpoint.")
-    source: SourceSettings = Field(default_factory=SourceSettings, description="Sample or fit.")
-    fit: FitSettings = Field(default_factory=FitSettings, description="Scan fitting (source.mode fit).")
-    extract: ExtractSettings = Field(default_factory=ExtractSettings, description="Mesh extraction.")
-    lod: LodSettings = Field(default_factory=LodSettings, description="Levels of detail.")
-    bake: BakeSettings = Field(default_factory=BakeSettings, description="Texture baking.")
-    export: ExportSettings = Field(default_factory=ExportSettings, description="Asset files.")
-    preview: PreviewSettings = Field(default_factory=PreviewSettings, description="Previews.")
-    validate_: ValidateSettings = Field(
-        default_factory=ValidateSettings, alias="validate", description="Validation of the exported assets."
-    )
-    stages: StagesSettings = Field(default_factory=StagesSettings, description="Plug-in stages.")
-    executor: ExecutorSettings = Field(default_factory=ExecutorSettings, description="Execution.")
+
+def _attribute(section: str) -> str:
+    """The Python attribute of config section ``section`` (``validate`` is taken by pydantic)."""
+    return f"{section}_" if hasattr(BaseModel, section) else section
+
+
+def _alias(section: str) -> dict[str, str]:
+    """The ``Field`` keywords that give attribute `_attribute` (``section``) the key ``section``."""
+    return {"alias": section} if _attribute(section) != section else {}
+
+
+class JobConfig(_Section):
+    """A ganhead batch job (`config_model` adds the sections; `Config` is the built-in one)."""
+
+    def section(self, name: str) -> BaseModel:
+        """The section called ``name`` in ``config.yaml`` (``config.section("validate")``).
+
+        Raises:
+            AttributeError: no such section.
+        """
+        return getattr(self, _attribute(name))
+
+    @classmethod
+    def section_names(cls) -> list[str]:
+        """The top-level keys of ``config.yaml``, in order."""
+        return [info.alias or name for name, info in cls.model_fields.items()]
 
     @model_validator(mode="after")
-    def _one_texture_size_per_lod(self) -> Config:
-        n_lod, n_tex = len(self.lod.faces), len(self.bake.texture_sizes)
-        if n_lod != n_tex:
+    def _one_texture_size_per_lod(self) -> JobConfig:
+        lod, bake = getattr(self, "lod", None), getattr(self, "bake", None)
+        if lod is not None and bake is not None and len(lod.faces) != len(bake.texture_sizes):
             raise ConfigFieldError(
                 "bake.texture_sizes",
-                f"needs one size per LOD: lod.faces has {n_lod} entries, bake.texture_sizes has {n_tex}",
+                f"needs one size per LOD: lod.faces has {len(lod.faces)} entries, "
+                f"bake.texture_sizes has {len(bake.texture_sizes)}",
             )
         return self
+
+
+def _summary(model: type[BaseModel]) -> str:
+    doc = (model.__doc__ or "").strip()
+    return doc.splitlines()[0].strip() if doc else ""
+
+
+def config_model(stages: Iterable[type[Stage]], stages_section: type[BaseModel] = StagesSettings) -> type[JobConfig]:
+    """The config model of a batch job whose built-in stages are ``stages``.
+
+    Args:
+        stages: stage classes; each one with a `Stage.section` adds that section, its ``Settings``,
+            in the given order, between the runner's ``batch``/``model``/``source`` and
+            ``stages``/``executor``. The section's description is the first line of the Settings
+            docstring.
+        stages_section: the model of the ``stages`` section (`config_schema` types its settings).
+
+    Raises:
+        ValueError: two stages, or a stage and the runner, claim the same section.
+    """
+    fields: dict[str, Any] = {}
+    owners: dict[str, str] = {}
+
+    def add(name: str, model: type[BaseModel], description: str, owner: str) -> None:
+        if name in owners:
+            raise ValueError(f"config section {name!r} is claimed by both {owners[name]} and {owner}")
+        owners[name] = owner
+        fields[_attribute(name)] = (model, Field(default_factory=model, description=description, **_alias(name)))
+
+    for name, (model, description) in RUNNER_SECTIONS_FIRST.items():
+        add(name, model, description, "the runner")
+    for stage in stages:
+        if stage.section is not None:
+            add(stage.section, stage.Settings, _summary(stage.Settings), f"stage {stage.name!r}")
+    for name, (model, description) in {**RUNNER_SECTIONS_LAST, "stages": (stages_section, "Plug-in stages.")}.items():
+        add(name, model, description, "the runner")
+    return create_model("Config", __base__=JobConfig, __module__=__name__, __doc__="A ganhead batch job.", **fields)
+
+
+Config = config_model(BUILTIN_STAGES.values())
 
 
 def _format_loc(loc: tuple[Any, ...]) -> str:
@@ -462,42 +372,139 @@ def load_config(path: str | Path | None) -> Config:
     return config_from_dict(data, str(path))
 
 
-def config_schema() -> dict[str, Any]:
-    """The JSON schema of `Config` (what ``schemas/config.schema.json`` holds)."""
-    schema = Config.model_json_schema()
+def config_schema(stages: Iterable[type[Stage]] | None = None) -> dict[str, Any]:
+    """The JSON schema of `Config` (what ``schemas/config.schema.json`` holds).
+
+    Args:
+        stages: the registered stages whose ``stages.settings.<name>`` the schema describes (a
+            registry's, plug-ins included); None: the built-in stages (the committed schema).
+    """
+    stages = list(BUILTIN_STAGES.values()) if stages is None else list(stages)
+    table = create_model(
+        "StageSettingsTable",
+        __base__=_Section,
+        __module__=__name__,
+        __doc__="Settings per stage name, checked against that stage's own Settings model.",
+        **{
+            _attribute(s.name): (
+                s.Settings,
+                Field(default_factory=s.Settings, description=s.summary(), **_alias(s.name)),
+            )
+            for s in sorted(stages, key=lambda s: s.name)
+        },
+    )
+    typed = create_model(
+        "StagesSettings",
+        __base__=StagesSettings,
+        __module__=__name__,
+        __doc__=StagesSettings.__doc__,
+        settings=(table, Field(default_factory=table, description=StagesSettings.model_fields["settings"].description)),
+    )
+    builtin = [s for s in stages if s.section is not None] or list(BUILTIN_STAGES.values())
+    schema = config_model(builtin, stages_section=typed).model_json_schema()
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "ganhead-pipeline config"
     return schema
 
 
-def schema_text() -> str:
-    """The schema file's exact text (sorted keys, 2-space indent, trailing newline)."""
-    return json.dumps(config_schema(), indent=2, sort_keys=True) + "\n"
+def schema_text(stages: Iterable[type[Stage]] | None = None) -> str:
+    """The schema file's exact text (sorted keys, 2-space indent, trailing newline); ``stages``: `config_schema`."""
+    return json.dumps(config_schema(stages), indent=2, sort_keys=True) + "\n"
 
 
-def effective_yaml(config: Config) -> str:
+def effective_yaml(config: BaseModel) -> str:
     """The effective settings (defaults filled in) as YAML."""
     return yaml.safe_dump(json.loads(config.model_dump_json(by_alias=True)), sort_keys=False)
 
 
-def config_field(dotted: str) -> Any:
-    """A stage Settings field defined by the config key ``dotted`` (e.g. ``"lod.faces"``, ``"export.usd.format"``).
+def _field(dotted: str) -> Any:
+    model: Any = Config
+    *sections, key = dotted.split(".")
+    for name in sections:
+        model = model.model_fields[_attribute(name)].annotation
+    return model.model_fields[_attribute(key)]
 
-    The default, the constraints and the description are the config model's, with the key appended
-    to the description, so a setting a config section feeds is written once, here::
 
-        class LodSettings(StageSettings):
-            faces: list[int] = config_field("lod.faces")
+def config_help(dotted: str) -> str:
+    """A CLI option's help: the description of config key ``dotted`` (``"batch.count"``) and the key.
 
     Raises:
         KeyError: no such config key.
     """
-    import copy
+    return f"{(_field(dotted).description or '').rstrip('.')} ({dotted})."
 
-    model: Any = Config
-    *sections, key = dotted.split(".")
-    for name in sections:
-        model = model.model_fields[name].annotation
-    info = copy.deepcopy(model.model_fields[key])
-    info.description = f"{(info.description or '').rstrip('.')} ({dotted})."
-    return info
+
+def config_default(dotted: str) -> Any:
+    """The default of config key ``dotted`` (``"fit.steps"``), for a CLI option that sets the same thing.
+
+    Raises:
+        KeyError: no such config key.
+    """
+    return _field(dotted).get_default(call_default_factory=True)
+
+
+def _type_text(prop: dict[str, Any]) -> str:
+    """A short type for the reference table, from a property of the JSON schema."""
+    if "anyOf" in prop:
+        return " or ".join(_type_text(p) for p in prop["anyOf"])
+    if "enum" in prop:
+        return " \\| ".join(json.dumps(v) for v in prop["enum"])
+    kind = prop.get("type", "object")
+    if kind == "array":
+        kind = f"list of {_type_text(prop.get('items', {}))}"
+    elif kind == "object" and "additionalProperties" in prop:
+        kind = "mapping"
+    bounds = [
+        f"{word} {prop[key]}"
+        for key, word in (
+            ("minimum", "≥"),
+            ("exclusiveMinimum", ">"),
+            ("maximum", "≤"),
+            ("exclusiveMaximum", "<"),
+            ("minItems", "items ≥"),
+            ("maxItems", "items ≤"),
+        )
+        if key in prop
+    ]
+    if "pattern" in prop:
+        bounds.append(f"matching `{prop['pattern']}`")
+    return kind + (f" ({', '.join(bounds)})" if bounds else "")
+
+
+def config_reference() -> str:
+    """``docs/config.md``: every key of ``config.yaml`` with its type, default and description.
+
+    Generated from the same models as validation and the schema (``ganhead config docs``), so it
+    cannot drift from them.
+    """
+    owners = {stage.section: stage.name for stage in BUILTIN_STAGES.values() if stage.section}
+    lines = [
+        "# `config.yaml` reference",
+        "",
+        "Generated by `ganhead config docs` from the models that validate a config (`pipeline/config.py`",
+        "assembles the runner's sections and each built-in stage's `Settings`); do not edit by hand.",
+        "`ganhead config check CONFIG` prints a config's effective settings, `schemas/config.schema.json`",
+        "is the same information for editors. Plug-in stages' settings go under `stages.settings.<name>`.",
+    ]
+
+    def rows(model: type[BaseModel], prefix: str) -> list[str]:
+        props = model.model_json_schema()["properties"]
+        out = []
+        for name, info in model.model_fields.items():
+            key = f"{prefix}{info.alias or name}"
+            sub = info.annotation
+            if isinstance(sub, type) and issubclass(sub, BaseModel):
+                out += rows(sub, key + ".")
+                continue
+            default = json.dumps(info.get_default(call_default_factory=True), default=str)
+            description = (info.description or "").replace("|", "\\|").replace("\n", " ")
+            out.append(f"| `{key}` | {_type_text(props[name])} | `{default}` | {description} |")
+        return out
+
+    for name, info in Config.model_fields.items():
+        section = info.alias or name
+        owner = f"the `{owners[section]}` stage's Settings" if section in owners else "the runner"
+        lines += ["", f"## `{section}`: {info.description}", "", f"Defined by {owner}.", ""]
+        lines += ["| key | type | default | description |", "|---|---|---|---|"]
+        lines += rows(info.annotation, f"{section}.")
+    return "\n".join(lines) + "\n"

@@ -76,3 +76,87 @@ def test_config_schema_command_writes_the_schema(tmp_path):
     out = tmp_path / "s.json"
     assert main(["config", "schema", "--out", str(out)]) == 0
     assert out.read_text() == schema_text()
+
+
+def test_each_stage_section_is_that_stages_settings():
+    """A built-in stage's section of config.yaml is its Settings model; the runner hands it over as is."""
+    from pipeline.runner import StageRegistry, plan
+    from pipeline.stages import BUILTIN_STAGES
+
+    owners = {stage.section: stage for stage in BUILTIN_STAGES.values() if stage.section}
+    assert sorted(owners) == ["bake", "export", "extract", "fit", "lod", "preview", "validate"]
+    config = Config()
+    for section, stage in owners.items():
+        assert type(config.section(section)) is stage.Settings, section
+    _, settings = plan(config, StageRegistry(entry_points=False), "defaults")
+    for name in ("extract", "lod", "bake", "export", "validate", "preview"):
+        assert settings[name] == config.section(BUILTIN_STAGES[name].section)
+
+
+def test_every_stage_field_is_a_key_of_its_section(tmp_path, capsys):
+    """Fields that once had no config key (extract.margin, lod.min_part_faces, bake.sample_at) are plain keys."""
+    from pipeline.runner import StageRegistry, plan
+
+    path = tmp_path / "job.yaml"
+    path.write_text("extract:\n  margin: 1.3\nlod:\n  min_part_faces: 8\nbake:\n  sample_at: texels\n")
+    _, settings = plan(load_config(path), StageRegistry(entry_points=False), str(path))
+    assert (settings["extract"].margin, settings["lod"].min_part_faces, settings["bake"].sample_at) == (
+        1.3,
+        8,
+        "texels",
+    )
+    assert main(["config", "check", str(path)]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["extract"]["margin"] == 1.3
+    path.write_text("extract:\n  margin: 5\n")
+    assert main(["config", "check", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{path}: extract.margin: Input should be less than or equal to 2" in err and "\n" not in err
+
+
+def test_config_check_rejects_what_a_run_would(tmp_path, capsys):
+    """`config check` plans the stage graph too: a bad stages.settings value is one line, exit 2."""
+    path = tmp_path / "job.yaml"
+    path.write_text("stages:\n  settings:\n    extract:\n      margin: 0.5\n")
+    assert main(["config", "check", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{path}: stages.settings.extract.margin:" in err and "\n" not in err
+
+
+def test_every_setting_is_defined_once():
+    """tools/setting_definitions.py: one declaration writes each key's default, type and description."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("setting_definitions", ROOT / "tools" / "setting_definitions.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    rows = tool.definition_counts()
+    assert len(rows) >= 40 and {r[0] for r in rows} >= {"lod.faces", "bake.texture_sizes", "export.usd.format"}
+    assert [r[0] for r in rows if r[1] != 1] == [], "a setting is declared with its own Field in two models"
+
+
+def test_cli_options_take_their_default_and_help_from_the_config():
+    import typer
+
+    from pipeline.cli import app
+    from pipeline.stages.fit import FitSettings
+
+    commands = typer.main.get_command(app).commands
+    options = {p.name: p for p in commands["fit"].params}
+    assert options["steps"].default == FitSettings().steps and options["points"].default == FitSettings().points
+    assert FitSettings.model_fields["steps"].description.rstrip(".") in options["steps"].help
+    run = {p.name: p for p in commands["run"].params}
+    assert Config.model_fields["batch"].annotation.model_fields["count"].description.rstrip(".") in run["count"].help
+    from pipeline.cli.run import ExecutorKind
+
+    assert [kind.value for kind in ExecutorKind] == ["local", "ray"]  # executor.kind's choices
+
+
+def test_config_reference_is_in_sync_and_lists_every_key(tmp_path):
+    from pipeline.config import config_reference
+
+    on_disk = (ROOT / "docs" / "config.md").read_text()
+    assert on_disk == config_reference(), "docs/config.md is stale: run `ganhead config docs`"
+    assert "| `extract.margin` | number (> 1.0, ≤ 2.0) | `1.1` |" in on_disk
+    assert "| `lod.faces` | list of integer (items ≥ 1, items ≤ 8) | `[30000, 10000, 3000, 800]` |" in on_disk
+    out = tmp_path / "config.md"
+    assert main(["config", "docs", "--out", str(out)]) == 0 and out.read_text() == on_disk

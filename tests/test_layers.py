@@ -41,6 +41,7 @@ LAYERS: list[tuple[str, int, tuple[str, ...]]] = [
     ("eval", 82, ("pipeline.eval",)),  # above model/geometry; uses training's fit targets
     ("training", 80, ("pipeline.training",)),  # needs model and data; nothing below imports it
     ("runner", 70, ("pipeline.runner",)),  # batch, graph, registry, executors, manifest
+    ("config", 65, ("pipeline.config",)),  # assembled from the stages' Settings: above them, below the runner
     ("stages", 60, ("pipeline.stages",)),
     # the stage API (re-exported by pipeline.api) that stages are written against: generic, below them
     ("stage-api", 55, ("pipeline.runner.stage", "pipeline.runner.cache", "pipeline.runner.asset_io")),
@@ -55,7 +56,6 @@ LAYERS: list[tuple[str, int, tuple[str, ...]]] = [
     ("geometry", 20, ("pipeline.geometry",)),  # numpy in, numpy out
     ("animation", 20, ("pipeline.animation",)),
     ("render", 20, ("pipeline.render",)),
-    ("config", 10, ("pipeline.config",)),
     ("base", 0, ("pipeline.asset", "pipeline.asset_names", "pipeline.errors", "pipeline.atomic", "pipeline.fileperm")),
     ("base", 0, ("pipeline.console",)),  # the one stderr console (the CLI and data's progress bars)
 ]

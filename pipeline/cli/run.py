@@ -12,11 +12,12 @@ import re
 from collections.abc import Mapping
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, get_args
 
 import typer
 
 from pipeline.cli._common import console
+from pipeline.config import ExecutorSettings, config_help
 from pipeline.errors import UserError, WorkFailed
 
 if TYPE_CHECKING:
@@ -44,11 +45,10 @@ changed setting reruns only the stages after it, and a killed run resumes where 
 Exit 0 when every avatar passed, 1 when any failed (the others are still built), 2 on bad usage."""
 
 
-class ExecutorKind(StrEnum):
-    """Where avatars are built."""
-
-    local = "local"
-    ray = "ray"
+# the choices of --executor are those of executor.kind
+ExecutorKind = StrEnum(
+    "ExecutorKind", {kind: kind for kind in get_args(ExecutorSettings.model_fields["kind"].annotation)}
+)
 
 
 def make_registry() -> StageRegistry:
@@ -207,14 +207,10 @@ def run(
         None, help="Batch job (YAML); default: ./config.yaml if present, else the built-in defaults.", metavar="CONFIG"
     ),
     out: Path = typer.Option(DEFAULT_OUT, "--out", help="Output folder (manifest, one folder per avatar, cache)."),
-    count: int | None = typer.Option(None, "--count", min=1, help="Number of avatars (batch.count)."),
-    seed: int | None = typer.Option(None, "--seed", min=0, help="Batch seed (batch.seed)."),
-    workers: int | None = typer.Option(
-        None, "--workers", min=1, help="Avatars built in parallel (executor.workers); default: one per core."
-    ),
-    executor: ExecutorKind | None = typer.Option(
-        None, "--executor", help="local process pool, or ray (needs the 'ray' extra)."
-    ),
+    count: int | None = typer.Option(None, "--count", min=1, help=config_help("batch.count")),
+    seed: int | None = typer.Option(None, "--seed", min=0, help=config_help("batch.seed")),
+    workers: int | None = typer.Option(None, "--workers", min=1, help=config_help("executor.workers")),
+    executor: ExecutorKind | None = typer.Option(None, "--executor", help=config_help("executor.kind")),
     only: list[str] = typer.Option(
         [], "--only", help="Build only these avatar ids (comma-separated or repeated); the others keep their results."
     ),

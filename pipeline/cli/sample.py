@@ -27,7 +27,7 @@ import typer
 from pipeline.atomic import atomic_write_text
 from pipeline.build.codes import write_codes
 from pipeline.cli._common import console
-from pipeline.config import SourceSettings
+from pipeline.config import config_default, config_help
 from pipeline.errors import UserError, WorkFailed
 
 app = typer.Typer(add_completion=False)
@@ -52,7 +52,6 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-SOURCE_DEFAULTS = SourceSettings()  # the config's sampling defaults, shared with `ganhead run`
 JAW_OPEN = 0.35  # radians added to the canonical jaw for the sheet's second view
 
 
@@ -99,11 +98,9 @@ def sample(
     seed: int = typer.Option(0, "--seed", min=0, help="Avatar i of seed S is the same whatever --count is."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
     truncation: float = typer.Option(
-        SOURCE_DEFAULTS.truncation, "--truncation", min=0.0, help="Diversity factor on the codes' spread."
+        config_default("source.truncation"), "--truncation", min=0.0, help=config_help("source.truncation")
     ),
-    sampler: str = typer.Option(
-        SOURCE_DEFAULTS.sampler, "--sampler", help="mixture (around the trained codes) or gaussian (the paper's)."
-    ),
+    sampler: str = typer.Option(config_default("source.sampler"), "--sampler", help=config_help("source.sampler")),
     interpolate: tuple[str, str] | None = typer.Option(
         None, "--interpolate", help="Two codes A B to interpolate between (scan id, #row, seed:S or mean)."
     ),
@@ -224,10 +221,14 @@ def fit(
     scans: list[Path] = typer.Argument(..., help="Prepared .npz files, scan folders or mesh files.", metavar="SCAN"),
     out: Path = typer.Option(..., "--out", help="Output folder: DIR/<id>/..."),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
-    steps: int = typer.Option(150, "--steps", min=0, help="Adam steps of the geometry phase."),
-    appearance_steps: int = typer.Option(150, "--appearance-steps", min=0, help="Adam steps of the appearance phase."),
-    refine_flame: bool = typer.Option(True, "--refine-flame/--keep-flame", help="Also optimise β, θ, ψ."),
-    points: int = typer.Option(20_000, "--points", min=100, help="Samples per set when a raw scan is prepared here."),
+    steps: int = typer.Option(config_default("fit.steps"), "--steps", min=0, help=config_help("fit.steps")),
+    appearance_steps: int = typer.Option(
+        config_default("fit.appearance_steps"), "--appearance-steps", min=0, help=config_help("fit.appearance_steps")
+    ),
+    refine_flame: bool = typer.Option(
+        config_default("fit.refine_flame"), "--refine-flame/--keep-flame", help=config_help("fit.refine_flame")
+    ),
+    points: int = typer.Option(config_default("fit.points"), "--points", min=100, help=config_help("fit.points")),
     resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="Grid samples per axis of the mesh."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the sample draws."),
     flame_model: Path | None = typer.Option(None, "--flame-model", help=FLAME_MODEL_HELP),

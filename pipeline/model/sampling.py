@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.config import DEFAULT_SAMPLER, SAMPLERS
 from pipeline.errors import UserError
 from pipeline.model.ganhead import GANHead, LatentCodes
+from pipeline.model.samplers import DEFAULT_SAMPLER, SAMPLERS
 
 TABLES = ("z_shape", "z_detail", "z_color")
 KERNEL_WIDTH = 0.5  # h: the mixture's noise, as a fraction of each dimension's std over the rows

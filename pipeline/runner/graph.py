@@ -95,6 +95,15 @@ class StageGraph:
         return cls(tuple(ordered), producers)
 
 
+def _merged(base: dict, overrides: dict) -> dict:
+    """``base`` with ``overrides`` applied key by key, into nested mappings (``export.usd.format``)."""
+    out = dict(base)
+    for key, value in overrides.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _merged(out[key], value) if both else value
+    return out
+
+
 def stage_names(config: Config) -> list[str]:
     """The names of the stages a batch job uses, before ordering."""
     names = [n for n in MODE_STAGES[config.source.mode] if n != "preview" or config.preview.enabled]
@@ -143,12 +152,21 @@ def plan(
     graph = StageGraph.build(classes)
     settings: dict[str, StageSettings] = {}
     for stage in graph.stages:
+        if stage.section is not None and stage.section not in config.section_names():
+            raise UserError(
+                f"{source}: stage {stage.name!r} declares config section {stage.section!r}, which config.yaml does "
+                f"not have (only built-in stages have sections; a plug-in's settings are stages.settings."
+                f"{stage.name})"
+            )
         try:
             made = stage.settings_from_config(config)
             overrides = config.stages.settings.get(stage.name)
-            if overrides and stage.settings_from_config.__func__ is not Stage.settings_from_config.__func__:
-                # a built-in reads its config section; stages.settings.<name> then sets any of its fields
-                made = stage.Settings.model_validate({**made.model_dump(), **overrides})
+            reads_sections = stage.section is not None or (
+                stage.settings_from_config.__func__ is not Stage.settings_from_config.__func__
+            )
+            if overrides and reads_sections:
+                # a built-in reads config sections; stages.settings.<name> then sets any of its fields
+                made = stage.Settings.model_validate(_merged(made.model_dump(), overrides))
             settings[stage.name] = made
         except ValidationError as err:
             _, path, message = format_validation_error("@", err).split(": ", 2)

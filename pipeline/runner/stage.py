@@ -26,26 +26,59 @@ same files. Bump ``version`` whenever the bytes a stage writes change.
 from __future__ import annotations
 
 import abc
+import copy
 import inspect
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 from pydantic import BaseModel, ConfigDict
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
+from pydantic.fields import FieldInfo
 
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 AVATAR = "avatar"  # the root artifact every graph starts from: the avatar's id, index and seed
 
 
 class StageSettings(BaseModel):
-    """Base of a stage's ``Settings``: unknown keys are errors; instances are immutable."""
+    """Base of a stage's ``Settings``: unknown keys are errors; instances are immutable.
+
+    A built-in stage's Settings *is* its section of ``config.yaml`` (`Stage.section`): its fields,
+    defaults, constraints and descriptions are the config's, and its docstring's first line is the
+    section's description (`pipeline.config` assembles the config model from them). A plug-in
+    stage's Settings is checked against ``stages.settings.<name>``.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class ConfigFieldError(ValueError):
+    """A settings validation error that points below the field it was raised on (e.g. a list index).
+
+    Raised in a Settings validator, it becomes one line naming ``<field><subpath>`` (``lod.faces[1]``).
+    """
+
+    def __init__(self, subpath: str, message: str) -> None:
+        super().__init__(message)
+        self.subpath = subpath
+        self.message = message
+
+
+def shared_field(settings: type[BaseModel], name: str) -> Any:
+    """Field ``name`` of another Settings model, for a stage that needs a setting another one owns.
+
+    The default, the constraints, the validators carried by its type and the description are the
+    owner's, so the setting stays defined once::
+
+        class UnwrapSettings(StageSettings):
+            texture_sizes: TextureSizes = shared_field(BakeSettings, "texture_sizes")
+
+    Raises:
+        KeyError: ``settings`` has no field ``name``.
+    """
+    info: FieldInfo = copy.deepcopy(settings.model_fields[name])
+    return info
 
 
 @dataclass(frozen=True)
@@ -179,25 +212,32 @@ class Stage(abc.ABC):
         inputs: artifact names it reads (``avatar`` or other stages' outputs).
         outputs: artifact names it writes, one folder each.
         publish: outputs whose files are delivered into ``OUT/<id>/`` when the avatar completes.
+        section: built-in stages only: the top-level ``config.yaml`` section that is this stage's
+            ``Settings`` (``lod``, ``bake`` …); None: its settings are ``stages.settings.<name>``.
     """
 
     name: ClassVar[str] = ""
     version: ClassVar[int] = 0
     Settings: ClassVar[type[StageSettings]] = StageSettings
+    section: ClassVar[str | None] = None
     inputs: ClassVar[tuple[str, ...]] = ()
     outputs: ClassVar[tuple[str, ...]] = ()
     publish: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> StageSettings:
-        """This stage's settings for a batch job; default: ``config.stages.settings[<name>]``.
+    def settings_from_config(cls, config: Any) -> StageSettings:
+        """This stage's settings for a batch job (``config``: a validated `pipeline.config.Config`).
 
-        Built-in stages override it to read their own config sections.
+        Default: the config section named `section` (which *is* a ``Settings`` instance), else
+        ``stages.settings.<name>``. A built-in stage that needs a setting another stage's section
+        owns overrides this.
         """
+        if cls.section is not None:
+            return config.section(cls.section)
         return cls.Settings.model_validate(config.stages.settings.get(cls.name, {}))
 
     @classmethod
-    def avatar_inputs(cls, config: Config, source: str = "config") -> list[AvatarInput] | None:
+    def avatar_inputs(cls, config: Any, source: str = "config") -> list[AvatarInput] | None:
         """When this stage is the graph's source: one input per avatar of the batch, in order.
 
         Default None: the batch has ``batch.count`` avatars. The ``fit`` stage lists the scans of
@@ -261,6 +301,8 @@ def check_stage_class(obj: object, origin: str) -> type[Stage]:
             raise TypeError(f"{where}: {attr} must be a tuple of artifact names, got {names!r}")
         if len(set(names)) != len(names):
             raise TypeError(f"{where}: {attr} names an artifact twice: {names!r}")
+    if obj.section is not None and not (isinstance(obj.section, str) and NAME_PATTERN.match(obj.section)):
+        raise TypeError(f"{where}: section must be None or a config key matching {NAME_PATTERN.pattern}")
     if not obj.outputs:
         raise TypeError(f"{where}: declares no outputs")
     if AVATAR in obj.outputs:

@@ -18,27 +18,40 @@ too and the asset uses those; the EXR masters stay in this stage's cached artifa
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
-from pipeline.config import config_field
-from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
+from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from pipeline.config import Config
     from pipeline.geometry.bake import BakedMaps, SurfaceLocator
     from pipeline.geometry.lod import LodLevel
     from pipeline.geometry.uv import UvLayout
 
 
-class BakeSettings(StageSettings):
-    """Settings of `BakeStage`."""
+def _powers_of_two(values: list[int]) -> list[int]:
+    for i, n in enumerate(values):
+        if n < 16 or n > 8192 or n & (n - 1):
+            raise ConfigFieldError(f"[{i}]", f"must be a power of two between 16 and 8192 (got {n})")
+    return values
 
-    format: Literal["png8", "png16", "exr"] = config_field("bake.format")
-    padding: int = config_field("bake.padding")
+
+# texture size in pixels per LOD; the checks travel with the type (`shared_field`)
+TextureSizes = Annotated[list[int], Field(min_length=1, max_length=8), AfterValidator(_powers_of_two)]
+
+
+class BakeSettings(StageSettings):
+    """Texture baking (the ``unwrap`` and ``head`` stages read its sizes and padding)."""
+
+    texture_sizes: TextureSizes = Field(
+        default_factory=lambda: [2048, 1024, 512, 256],
+        description="Texture size in pixels per LOD (a power of two), one per lod.faces entry.",
+    )
+    format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format.")
+    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, in pixels.")
     sample_at: Literal["grid", "texels"] = Field(
         "grid",
         description="grid: project a per-face lattice at the extraction grid's spacing (or the texel size, if "
@@ -121,12 +134,9 @@ class BakeStage(Stage):
     name = "bake"
     version = 3
     Settings = BakeSettings
+    section = "bake"
     inputs = ("codes", "surface", "lods", "uvs")
     outputs = ("textures",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> BakeSettings:
-        return BakeSettings(format=config.bake.format, padding=config.bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: BakeSettings, ctx: StageContext) -> dict[str, dict]:
         import numpy as np

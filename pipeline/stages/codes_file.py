@@ -14,14 +14,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pipeline.errors import UserError
 from pipeline.runner.cache import file_sha256
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageFailed, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
 
 
 @dataclass(frozen=True)
@@ -76,11 +73,7 @@ class CodesFileStage(Stage):
     outputs = ("codes",)
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> CodesFileSettings:
-        return CodesFileSettings()
-
-    @classmethod
-    def avatar_inputs(cls, config: Config, source: str = "config") -> list[CodesRef]:
+    def avatar_inputs(cls, config: Any, source: str = "config") -> list[CodesRef]:
         """One avatar per codes file of ``source.codes`` (`find_codes_files`)."""
         return find_codes_files(config.source.codes, source)
 

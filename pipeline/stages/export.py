@@ -13,29 +13,56 @@ bytes per LOD and format (`lod_bytes`), which the manifest carries.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from pydantic import Field
 
-from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
-if TYPE_CHECKING:
-    from pipeline.config import Config
+
+class UsdExportSettings(StageSettings):
+    """USD output."""
+
+    format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format of the asset.")
+    blendshape_weights: Literal["split", "signed"] = Field(
+        "split",
+        description="split: each signed FLAME shape becomes _pos/_neg shapes with weights in [0, 1] "
+        "(DCC-safe); "
+        "signed: one shape with signed weights.",
+    )
+    up_axis: Literal["Y", "Z"] = Field(
+        "Y",
+        description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
+        "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
+    )
 
 
 class ExportSettings(StageSettings):
-    """Settings of `ExportStage`."""
+    """Asset files to write."""
 
-    usd_format: Literal["usdc", "usda", "usdz"] = config_field("export.usd.format")
-    blendshape_weights: Literal["split", "signed"] = Field(
-        "split", description="Blendshape weight mode (export.usd.blendshape_weights), for USD and glTF."
+    usd: UsdExportSettings = Field(default_factory=UsdExportSettings, description="USD output.")
+    gltf: bool = Field(
+        True, description="Also write glTF 2.0 binaries for engines: <id>.glb (lod0) and <id>_lod1.glb ... per LOD."
     )
-    gltf: bool = config_field("export.gltf")
-    up_axis: Literal["Y", "Z"] = config_field("export.usd.up_axis")
-    gltf_embed_textures: bool = config_field("export.gltf_embed_textures")
-    gltf_quantize: bool = config_field("export.gltf_quantize")
-    blendshape_min_offset_mm: float = config_field("export.blendshape_min_offset_mm")
+    gltf_embed_textures: bool = Field(
+        False,
+        description="Store the maps inside every glb (self-contained files) instead of referencing the "
+        "textures/ files the USD asset uses (each map then stored once per delivery).",
+    )
+    gltf_quantize: bool = Field(
+        True,
+        description="KHR_mesh_quantization: morph-target displacements as normalised int16 (0.03 mm steps, "
+        "half the bytes of the glb's largest part). On by default because Blender 5.0.1's importer reads it "
+        "(tested in CI); turn off for loaders without the extension.",
+    )
+    blendshape_min_offset_mm: float = Field(
+        0.05,
+        ge=0.0,
+        le=10.0,
+        description="Sparse blendshapes: a point is written in a shape only if it moves at least this much (mm) "
+        "at weight 1; stated in every file (ganhead:blendshapeMinOffset, asset.extras.ganhead) and checked by "
+        "ganhead validate. 0 keeps every non-zero offset.",
+    )
 
 
 class ExportStage(Stage):
@@ -44,22 +71,10 @@ class ExportStage(Stage):
     name = "export"
     version = 3
     Settings = ExportSettings
+    section = "export"
     inputs = ("asset",)
     outputs = ("files",)
     publish = ("files",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> ExportSettings:
-        usd = config.export.usd
-        return ExportSettings(
-            usd_format=usd.format,
-            blendshape_weights=usd.blendshape_weights,
-            gltf=config.export.gltf,
-            up_axis=usd.up_axis,
-            gltf_embed_textures=config.export.gltf_embed_textures,
-            gltf_quantize=config.export.gltf_quantize,
-            blendshape_min_offset_mm=config.export.blendshape_min_offset_mm,
-        )
 
     def run(self, inputs: Mapping[str, Artifact], settings: ExportSettings, ctx: StageContext) -> dict[str, dict]:
         from PIL import Image
@@ -75,9 +90,9 @@ class ExportStage(Stage):
         min_offset = settings.blendshape_min_offset_mm * 1e-3
         usd = export_usd(
             asset,
-            folder / f"{aid}.{settings.usd_format}",
-            blendshape_weights=settings.blendshape_weights,
-            up_axis=settings.up_axis,
+            folder / f"{aid}.{settings.usd.format}",
+            blendshape_weights=settings.usd.blendshape_weights,
+            up_axis=settings.usd.up_axis,
             min_offset=min_offset,
         )
         glbs: dict[str, str] = {}
@@ -87,13 +102,13 @@ class ExportStage(Stage):
                     asset,
                     folder / (f"{aid}.glb" if i == 0 else f"{aid}_{lod.name}.glb"),
                     lod=lod.name,
-                    blendshape_weights=settings.blendshape_weights,
+                    blendshape_weights=settings.usd.blendshape_weights,
                     embed_textures=settings.gltf_embed_textures,
                     min_offset=min_offset,
                     quantize=settings.gltf_quantize,
                 )
                 glbs[lod.name] = glb.relative_to(folder).as_posix()
-        usd_bytes = usd_lod_bytes(usd) if settings.usd_format != "usdz" else {}
+        usd_bytes = usd_lod_bytes(usd) if settings.usd.format != "usdz" else {}
         lods = []
         for lod in asset.lods:
             albedo = lod.textures.get("albedo")

@@ -19,32 +19,27 @@ A field with no surface inside the grid stops the avatar (a deterministic, cache
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from pipeline.config import config_field
-from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
+from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageFailed, StageSettings
 
 
-def _geometry_default(module: str, name: str) -> Any:
-    """A default from `pipeline.geometry` (imported only when settings are made: it pulls in scipy)."""
-    import importlib
+def _near() -> float:
+    from pipeline.geometry.extract import DEFAULT_NEAR  # imported only when settings are made: scipy
 
-    return getattr(importlib.import_module(f"pipeline.geometry.{module}"), name)
+    return DEFAULT_NEAR
 
 
 class ExtractSettings(StageSettings):
-    """Settings of `ExtractStage`."""
+    """Mesh extraction (MISE + marching cubes of the canonical surface)."""
 
-    resolution: int = config_field("extract.resolution")
-    mise_start: int = config_field("extract.mise_start")
+    resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis.")
+    mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE grid resolution per axis.")
     margin: float = Field(1.1, gt=1.0, le=2.0, description="Cube side / largest extent of the canonical FLAME.")
     near: float = Field(
-        default_factory=lambda: _geometry_default("extract", "DEFAULT_NEAR"),
+        default_factory=_near,
         ge=0.0,
         description="MISE refinement margin around the level, logit units.",
     )
@@ -62,6 +57,14 @@ class ExtractSettings(StageSettings):
         description="N's detail normals are kept up to this angle from the surface's normals; beyond it they "
         "turn back toward them, fully at 90° (a normal across the surface shades black).",
     )
+
+    @model_validator(mode="after")
+    def _start_below_final(self) -> ExtractSettings:
+        if self.mise_start > self.resolution:
+            raise ConfigFieldError(
+                "mise_start", f"must not exceed extract.resolution (got {self.mise_start} > {self.resolution})"
+            )
+        return self
 
 
 def extract_canonical(fields: Any, settings: ExtractSettings, chunk: int) -> Any:
@@ -126,12 +129,9 @@ class ExtractStage(Stage):
     name = "extract"
     version = 4
     Settings = ExtractSettings
+    section = "extract"
     inputs = ("codes",)
     outputs = ("surface",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> ExtractSettings:
-        return ExtractSettings(resolution=config.extract.resolution, mise_start=config.extract.mise_start)
 
     def run(self, inputs: Mapping[str, Artifact], settings: ExtractSettings, ctx: StageContext) -> dict[str, dict]:
         import numpy as np

@@ -27,32 +27,40 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
-from pipeline.config import config_field
 from pipeline.errors import UserError
 from pipeline.runner.cache import file_sha256
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageFailed, StageSettings
 
-if TYPE_CHECKING:
-    from pipeline.config import Config
-
 FLAME_SAMPLES = 20_000  # area-uniform scan samples of the FLAME-layout fit (`pipeline.data.fit_flame.N_SAMPLES`)
 
 
-class FitStageSettings(StageSettings):
-    """Settings of `FitStage` (the ``fit`` section of the config)."""
+class FitSettings(StageSettings):
+    """Scan fitting (source.mode fit, paper eq. 16)."""
 
-    steps: int = config_field("fit.steps")
-    appearance_steps: int = config_field("fit.appearance_steps")
-    refine_flame: bool = config_field("fit.refine_flame")
-    points: int = config_field("fit.points")
-    batch: int = config_field("fit.batch")
-    flame_iterations: int = Field(400, ge=10, description="FLAME-layout fit steps without parameters.")
-    albedo: str = config_field("fit.albedo")
+    steps: int = Field(150, ge=0, le=100_000, description="Adam steps of the geometry phase (z_shape, β, θ, ψ).")
+    appearance_steps: int = Field(
+        150, ge=0, le=100_000, description="Adam steps of the appearance phase (z_detail, z_color)."
+    )
+    refine_flame: bool = Field(True, description="Also optimise the FLAME-layout β, θ, ψ (else keep the scan's fit).")
+    points: int = Field(
+        20_000, ge=100, le=2_000_000, description="Samples per set prepared from each scan (occupancy, surface)."
+    )
+    batch: int = Field(
+        2000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
+    )
+    flame_iterations: int = Field(
+        400, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
+    )
+    albedo: Literal["scan", "model"] = Field(
+        "scan",
+        description="Where a fitted avatar's albedo and detail normals come from: projected from the scan itself "
+        "(scan) or the model's T and N (model). Skeleton, weights and blendshapes always come from the learned bases.",
+    )
 
 
 # ------------------------------------------------------------------------------------ the scans
@@ -223,29 +231,17 @@ class FitStage(Stage):
 
     name = "fit"
     version = 2
-    Settings = FitStageSettings
+    Settings = FitSettings
+    section = "fit"
     inputs = (AVATAR,)
     outputs = ("codes",)
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> FitStageSettings:
-        f = config.fit
-        return FitStageSettings(
-            steps=f.steps,
-            appearance_steps=f.appearance_steps,
-            refine_flame=f.refine_flame,
-            points=f.points,
-            batch=f.batch,
-            flame_iterations=f.flame_iterations,
-            albedo=f.albedo,
-        )
-
-    @classmethod
-    def avatar_inputs(cls, config: Config, source: str = "config") -> list[ScanRef]:
+    def avatar_inputs(cls, config: Any, source: str = "config") -> list[ScanRef]:
         """One avatar per scan of ``source.scans`` (`find_scans`)."""
         return find_scans(config.source.scans, source)
 
-    def run(self, inputs: Mapping[str, Artifact], settings: FitStageSettings, ctx: StageContext) -> dict[str, dict]:
+    def run(self, inputs: Mapping[str, Artifact], settings: FitSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.build.codes import AvatarCodes, latent_hash
         from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
         from pipeline.data.scans import ScanError

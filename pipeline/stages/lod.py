@@ -8,26 +8,41 @@ full-resolution surface. Model frame. Pure geometry: the model is not used.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import Annotated
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
-from pipeline.config import config_field
-from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
-from pipeline.stages.extract import _geometry_default
+from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageSettings
 
-if TYPE_CHECKING:
-    from pipeline.config import Config
+
+def _decreasing_budgets(values: list[int]) -> list[int]:
+    for i, n in enumerate(values):
+        if n < 16:
+            raise ConfigFieldError(f"[{i}]", f"must be at least 16 triangles (got {n})")
+        if i and n >= values[i - 1]:
+            raise ConfigFieldError(f"[{i}]", f"must be smaller than lod.faces[{i - 1}] (got {n} >= {values[i - 1]})")
+    return values
+
+
+# triangle budgets per LOD, finest first; the checks travel with the type (`shared_field`)
+LodBudgets = Annotated[list[int], Field(min_length=1, max_length=8), AfterValidator(_decreasing_budgets)]
+
+
+def _min_part_faces() -> int:
+    from pipeline.geometry.lod import MIN_PART_FACES  # imported only when settings are made: scipy
+
+    return MIN_PART_FACES
 
 
 class LodSettings(StageSettings):
-    """Settings of `LodStage`."""
+    """Levels of detail."""
 
-    faces: list[int] = config_field("lod.faces")
+    faces: LodBudgets = Field(
+        default_factory=lambda: [30000, 10000, 3000, 800],
+        description="Triangle budget per LOD, strictly decreasing (lod0 first).",
+    )
     min_part_faces: int = Field(
-        default_factory=lambda: _geometry_default("lod", "MIN_PART_FACES"),
-        ge=4,
-        description="Triangles each part keeps at least, per LOD.",
+        default_factory=_min_part_faces, ge=4, description="Triangles each part keeps at least, per LOD."
     )
 
 
@@ -37,12 +52,9 @@ class LodStage(Stage):
     name = "lod"
     version = 1
     Settings = LodSettings
+    section = "lod"
     inputs = ("surface",)
     outputs = ("lods",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> LodSettings:
-        return LodSettings(faces=list(config.lod.faces))
 
     def run(self, inputs: Mapping[str, Artifact], settings: LodSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.geometry.lod import build_lods

@@ -13,22 +13,19 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from pipeline.config import config_field
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
 
 
 class PreviewSettings(StageSettings):
-    """Settings of `PreviewStage`."""
+    """Thumbnails and the contact sheet."""
 
-    size: int = config_field("preview.size")
+    enabled: bool = Field(True, description="Render a thumbnail per avatar and a contact sheet.")
+    size: int = Field(256, ge=64, le=2048, description="Thumbnail size in pixels.")
     yaw_deg: float = Field(25.0, ge=-180.0, le=180.0, description="Camera yaw; positive shows the subject's left.")
 
 
@@ -112,11 +109,8 @@ class PreviewStage(Stage):
     Settings = PreviewSettings
     inputs = ("files", "report")
     outputs = ("thumbnail",)
+    section = "preview"
     publish = ("thumbnail",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> PreviewSettings:
-        return PreviewSettings(size=config.preview.size)
 
     def run(self, inputs: Mapping[str, Artifact], settings: PreviewSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.render.camera import frame_head

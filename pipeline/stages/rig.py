@@ -26,7 +26,6 @@ if TYPE_CHECKING:
     import numpy as np
 
     from pipeline.asset import LodMesh
-    from pipeline.config import Config
     from pipeline.geometry.rig import LodRig
     from pipeline.geometry.uv import UvLayout
 
@@ -86,10 +85,6 @@ class RigStage(Stage):
     Settings = RigSettings
     inputs = ("codes", "surface", "lods", "uvs", "textures")
     outputs = ("asset",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> RigSettings:
-        return RigSettings()
 
     def run(self, inputs: Mapping[str, Artifact], settings: RigSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.asset import AvatarAsset, RigMaps

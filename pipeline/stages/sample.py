@@ -14,29 +14,34 @@ FLAME's mean shape.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Literal
+from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from pipeline.config import config_field
+from pipeline.model.samplers import DEFAULT_SAMPLER, DEFAULT_TRUNCATION, Sampler
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
 
 
 class SampleSettings(StageSettings):
-    """Settings of `SampleStage`."""
+    """Settings of `SampleStage`: ``source.truncation``, ``source.sampler`` and ``batch.seed``."""
 
-    truncation: float = config_field("source.truncation")
+    truncation: float = Field(
+        DEFAULT_TRUNCATION,
+        ge=0.0,
+        le=2.0,
+        description="Diversity factor: scales the latent distribution when sampling (0: the trained codes "
+        "themselves, or the mean for gaussian).",
+    )
     betas_std: float = Field(1.0, ge=0.0, le=3.0, description="Standard deviation of β before truncation.")
     n_betas: int = Field(100, ge=0, le=100, description="Identity coefficients β drawn; the rest stay 0.")
-    sampler: Literal["mixture", "gaussian"] = config_field("source.sampler")
+    sampler: Sampler = Field(
+        DEFAULT_SAMPLER,
+        description="mixture: noise around the trained codes, a crowd covers them all (every hair family and "
+        "skin tone) before one repeats; gaussian: the paper's per-dimension Gaussian over the codes.",
+    )
     batch_seed: int = Field(
-        0,
-        ge=0,
-        description="The batch seed (batch.seed): avatar i of seed S is the same "
+        description="The batch seed, batch.seed (the runner sets it): avatar i of seed S is the same "
         "avatar in `ganhead run`, `ganhead sample` and `ganhead eval generate`.",
     )
 
@@ -51,10 +56,9 @@ class SampleStage(Stage):
     outputs = ("codes",)
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> SampleSettings:
-        return SampleSettings(
-            truncation=config.source.truncation, sampler=config.source.sampler, batch_seed=config.batch.seed
-        )
+    def settings_from_config(cls, config: Any) -> SampleSettings:
+        source = config.source
+        return SampleSettings(truncation=source.truncation, sampler=source.sampler, batch_seed=config.batch.seed)
 
     def run(self, inputs: Mapping[str, Artifact], settings: SampleSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.build.codes import AvatarCodes, latent_hash

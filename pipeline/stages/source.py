@@ -11,22 +11,20 @@ stages are `pipeline.stages.sample`, `pipeline.stages.fit` and `pipeline.stages.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import Any
 
 from pydantic import Field
 
-from pipeline.config import config_field
-from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
+from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageSettings, shared_field
+from pipeline.stages.bake import BakeSettings, TextureSizes
+from pipeline.stages.lod import LodBudgets, LodSettings
 
 
 class HeadSettings(StageSettings):
-    """Settings of `HeadStage`."""
+    """Settings of `HeadStage`: the ``lod`` section's budgets and the ``bake`` section's sizes."""
 
-    lod_faces: list[int] = config_field("lod.faces")
-    texture_sizes: list[int] = config_field("bake.texture_sizes")
+    lod_faces: LodBudgets = shared_field(LodSettings, "faces")
+    texture_sizes: TextureSizes = shared_field(BakeSettings, "texture_sizes")
     n_betas: int = Field(100, ge=1, le=300, description="Identity coefficients β drawn from N(0, I).")
 
 
@@ -40,8 +38,9 @@ class HeadStage(Stage):
     outputs = ("asset",)
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> HeadSettings:
-        return HeadSettings(lod_faces=list(config.lod.faces), texture_sizes=list(config.bake.texture_sizes))
+    def settings_from_config(cls, config: Any) -> HeadSettings:
+        lod, bake = config.section("lod"), config.section("bake")
+        return HeadSettings(lod_faces=list(lod.faces), texture_sizes=list(bake.texture_sizes))
 
     def run(self, inputs: Mapping[str, Artifact], settings: HeadSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.head_asset import head_asset

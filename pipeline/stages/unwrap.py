@@ -9,25 +9,27 @@ or ``bake.padding`` reruns this stage and everything after it, and nothing befor
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import Any
 
 from pydantic import Field
 
-from pipeline.config import config_field
-from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
-from pipeline.stages.extract import _geometry_default
+from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings, shared_field
+from pipeline.stages.bake import BakeSettings, TextureSizes
 
-if TYPE_CHECKING:
-    from pipeline.config import Config
+
+def _max_chart_fraction() -> float | None:
+    from pipeline.geometry.uv import DEFAULT_MAX_CHART_FRACTION  # imported only when settings are made: xatlas
+
+    return DEFAULT_MAX_CHART_FRACTION
 
 
 class UnwrapSettings(StageSettings):
-    """Settings of `UnwrapStage`."""
+    """Settings of `UnwrapStage`: the ``bake`` section's sizes and padding, and the chart bound."""
 
-    texture_sizes: list[int] = config_field("bake.texture_sizes")
-    padding: int = config_field("bake.padding")
+    texture_sizes: TextureSizes = shared_field(BakeSettings, "texture_sizes")
+    padding: int = shared_field(BakeSettings, "padding")
     max_chart_fraction: float | None = Field(
-        default_factory=lambda: _geometry_default("uv", "DEFAULT_MAX_CHART_FRACTION"),
+        default_factory=_max_chart_fraction,
         gt=0.0,
         le=1.0,
         description="Largest chart as a share of a LOD's area, for LODs over 20k faces; None: unbounded.",
@@ -44,8 +46,9 @@ class UnwrapStage(Stage):
     outputs = ("uvs",)
 
     @classmethod
-    def settings_from_config(cls, config: Config) -> UnwrapSettings:
-        return UnwrapSettings(texture_sizes=list(config.bake.texture_sizes), padding=config.bake.padding)
+    def settings_from_config(cls, config: Any) -> UnwrapSettings:
+        bake = config.section("bake")
+        return UnwrapSettings(texture_sizes=list(bake.texture_sizes), padding=bake.padding)
 
     def run(self, inputs: Mapping[str, Artifact], settings: UnwrapSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.geometry.uv import unwrap

@@ -9,23 +9,22 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
 
 from pydantic import Field
 
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
 
-if TYPE_CHECKING:
-    from pipeline.config import Config
-
 MAX_LISTED = 5  # issue ids named in the one-line error (all of them go to the manifest)
 
 
 class ValidateSettings(StageSettings):
-    """Settings of `ValidateStage`."""
+    """Validation of every exported asset (a failure stops that avatar's later stages)."""
 
-    suite: str | None = Field(None, description="Rule keywords (validate.suite); None: every rule.")
-    usd_checks: bool = Field(True, description="Also run OpenUSD's validators (validate.usd_checks).")
+    suite: str | None = Field(
+        None,
+        description="Comma-separated rule keywords as for `ganhead validate --suite` (e.g. ci); empty: every rule.",
+    )
+    usd_checks: bool = Field(True, description="Also run OpenUSD's own validators (the usdchecker equivalent).")
 
 
 class ValidateStage(Stage):
@@ -34,12 +33,9 @@ class ValidateStage(Stage):
     name = "validate"
     version = 4
     Settings = ValidateSettings
+    section = "validate"
     inputs = ("files",)
     outputs = ("report",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> ValidateSettings:
-        return ValidateSettings(suite=config.validate_.suite, usd_checks=config.validate_.usd_checks)
 
     def run(self, inputs: Mapping[str, Artifact], settings: ValidateSettings, ctx: StageContext) -> dict[str, dict]:
         from pipeline.validation import Severity, validate_paths

@@ -93,6 +93,19 @@ def test_a_plugin_stage_and_rule_run_through_the_cli(tmp_path):
         "stages": {"extra": ["hello"], "settings": {"hello": {"greeting": "bonjour"}}},
     }
     (tmp_path / "job.yaml").write_text(yaml.safe_dump(config))
+    # the config model knows the plug-in: its settings are checked by `config check` and in the schema
+    bad = {**config, "stages": {"extra": ["hello"], "settings": {"hello": {"greeting": ["a", "list"]}}}}
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
+    refused = _ganhead(site, "config", "check", str(tmp_path / "bad.yaml"))
+    assert (
+        refused.returncode == 2 and "stages.settings.hello.greeting: Input should be a valid string" in refused.stderr
+    )
+    assert len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    schema_file = tmp_path / "schema.json"
+    assert _ganhead(site, "config", "schema", "--out", str(schema_file)).returncode == 0
+    schema = json.loads(schema_file.read_text())
+    table = schema["$defs"]["StageSettingsTable"]["properties"]
+    assert schema["$defs"][table["hello"]["$ref"].split("/")[-1]]["properties"]["greeting"]["default"] == "hello"
     out = tmp_path / "out"
     run = _ganhead(site, "run", str(tmp_path / "job.yaml"), "--out", str(out))
     assert run.returncode == 0, run.stderr[-2000:]

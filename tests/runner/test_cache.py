@@ -22,7 +22,7 @@ def test_stage_key_is_sha256_of_the_canonical_facts():
         {
             "inputs": {"files": "f" * 64, "report": "r" * 64},
             "model": "m" * 64,
-            "settings": {"size": 64, "yaw_deg": 25.0},
+            "settings": {"enabled": True, "size": 64, "yaw_deg": 25.0},
             "stage": "preview",
             "version": PreviewStage.version,
         },

@@ -155,7 +155,7 @@ def test_bad_plugin_settings_are_one_line(bad_settings, tmp_path: Path):
 
 
 def test_stages_settings_reach_the_fields_of_built_in_stages():
-    """extract.margin and friends have no config key: stages.settings sets them, a wrong one is one line."""
+    """stages.settings.<built-in> still applies over its config section; a wrong key is one line."""
     from pipeline.errors import UserError
     from pipeline.runner import StageRegistry, plan
 

@@ -82,7 +82,7 @@ def test_head_stage_gives_other_seeds_other_people(built: dict, tiny: Config, tm
 
 def test_export_writes_what_the_settings_ask(built: dict, tmp_path: Path):
     spec = built["spec"]
-    settings = ExportSettings(usd_format="usda", gltf=False)
+    settings = ExportSettings(usd={"format": "usda"}, gltf=False)
     meta = ExportStage().run({"asset": built["asset"]}, settings, _ctx(spec, tmp_path / "e", built["model"]))["files"]
     assert meta["usd"] == f"{spec.id}.usda" and meta["glb"] is None
     assert sorted(p.name for p in (tmp_path / "e" / "files").iterdir()) == [f"{spec.id}.usda", "textures"]
