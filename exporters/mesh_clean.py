@@ -23,6 +23,7 @@ import numpy as np
 from pipeline.asset import BlendShape, LodMesh, PartMesh, split_parts
 from pipeline.geometry.attributes import vertex_normals
 from pipeline.geometry.mesh_check import boundary_edges, degenerate_faces, face_areas, nonmanifold_edges, vertex_fans
+from pipeline.geometry.topology import unique_rows
 
 MAX_PASSES = 4  # removing faces on a non-manifold edge can expose another; a few passes settle it
 
@@ -194,7 +195,7 @@ def open_reason(lod: LodMesh, piece: PartMesh, stated: str | None = None) -> str
     on_border = np.zeros(len(in_lod), bool)
     for name, idx in others.items():
         f = np.asarray(lod.faces, np.int64)[np.asarray(idx, np.int64)]
-        edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+        edges = unique_rows(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1))
         key = edges[:, 0] * (lod.n_points + 1) + edges[:, 1]
         hit = np.isin(in_lod[:, 0] * (lod.n_points + 1) + in_lod[:, 1], key)
         if hit.any():

@@ -26,6 +26,7 @@ from scipy import sparse
 from pipeline.asset import AVATAR_PARTS
 from pipeline.build.fields import AvatarFields, Eyeball
 from pipeline.geometry.extract import Grid, Surface, compact, grid_around, is_watertight
+from pipeline.geometry.topology import unique_rows
 
 EYE_GAP_M = 0.0002  # skin this close to an eyeball's sphere (its bulge; the socket behind it) is cut, metres
 EYE_RINGS, EYE_SEGMENTS = 48, 96  # eyeball sphere resolution (pole to pole, around)
@@ -160,7 +161,7 @@ def close_lids(points: np.ndarray, faces: np.ndarray, eye: Eyeball, scale: float
     if f.size == 0:
         return points
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    unique, counts = unique_rows(edges, return_counts=True)
     border = np.unique(unique[counts == 1])
     d = points[border] - eye.centre
     dist = np.linalg.norm(d, axis=1)

@@ -22,6 +22,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from pipeline.geometry.extract import compact, face_areas, is_watertight
+from pipeline.geometry.topology import unique_rows
 
 MIN_PART_FACES = 16
 
@@ -108,8 +109,7 @@ def drop_fins(faces: np.ndarray) -> np.ndarray:
     f = np.asarray(faces, dtype=np.int64)
     if f.shape[0] == 0:
         return np.ones(0, dtype=bool)
-    _, inverse, counts = np.unique(np.sort(f, axis=1), axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    _, inverse, counts = unique_rows(np.sort(f, axis=1), return_inverse=True, return_counts=True)
     keep = np.ones(f.shape[0], dtype=bool)
     for group in np.nonzero(counts > 1)[0]:
         members = np.nonzero(inverse == group)[0]

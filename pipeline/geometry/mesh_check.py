@@ -20,6 +20,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from pipeline.geometry.topology import unique_rows
+
 ZERO_AREA = 1e-14  # m²: a face at or below this area counts as zero-area (a triangle of ~0.1 µm sides)
 NORMAL_TOLERANCE_DEG = 5.0  # authored vertex normals may differ this much from the area-weighted ones
 
@@ -50,8 +52,8 @@ def _edge_groups(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     directed = np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2)
     if len(directed) == 0:
         return directed, np.zeros(0, np.int64), np.zeros(0, np.int64)
-    _, inverse, counts = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True, return_counts=True)
-    return directed, inverse.reshape(-1), counts
+    _, inverse, counts = unique_rows(np.sort(directed, axis=1), return_inverse=True, return_counts=True)
+    return directed, inverse, counts
 
 
 def nonmanifold_edges(faces: np.ndarray) -> np.ndarray:
@@ -118,7 +120,7 @@ def nonmanifold_vertices(faces: np.ndarray) -> np.ndarray:
     vertex, fan = vertex_fans(faces)
     if len(vertex) == 0:
         return np.zeros(0, np.int64)
-    pairs = np.unique(np.stack([vertex, fan], axis=1), axis=0)
+    pairs = unique_rows(np.stack([vertex, fan], axis=1))
     v, n = np.unique(pairs[:, 0], return_counts=True)
     return v[n > 1]
 

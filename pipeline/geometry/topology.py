@@ -4,6 +4,44 @@ from __future__ import annotations
 
 import numpy as np
 
+_KEY_LIMIT = 2**62  # row keys stay below this, so int64 arithmetic cannot overflow
+
+
+def unique_rows(
+    rows: np.ndarray, *, return_inverse: bool = False, return_counts: bool = False
+) -> np.ndarray | tuple[np.ndarray, ...]:
+    """``np.unique(rows, axis=0, ...)`` for (N, K) non-negative integer rows (edges, faces), faster.
+
+    Each row becomes one int64 key in mixed radix (lexicographic order is kept), so a 1-D sort
+    replaces numpy's row-wise structured sort; results are identical, in the same order. Rows with
+    negative entries or keys that would not fit in int64 take numpy's own path.
+
+    Returns:
+        unique (U, K) int64 rows, then the (N,) inverse and the (U,) counts when asked for.
+    """
+    r = np.asarray(rows, dtype=np.int64)
+    n, k = r.shape if r.ndim == 2 else (r.shape[0], 1)
+    r = r.reshape(n, k)
+    base = int(r.max()) + 1 if n else 1
+    if n == 0 or r.min() < 0 or base**k >= _KEY_LIMIT:
+        out = np.unique(r, axis=0, return_inverse=return_inverse, return_counts=return_counts)
+        if isinstance(out, tuple) and return_inverse:
+            out = (out[0], out[1].reshape(-1), *out[2:])
+        return out
+    key = r[:, 0].copy()
+    for col in range(1, k):
+        key *= base
+        key += r[:, col]
+    result = np.unique(key, return_inverse=return_inverse, return_counts=return_counts)
+    keys = result[0] if isinstance(result, tuple) else result
+    unique = np.empty((len(keys), k), np.int64)
+    for col in range(k - 1, -1, -1):
+        unique[:, col] = keys % base
+        keys = keys // base
+    if not isinstance(result, tuple):
+        return unique
+    return (unique, *(x.reshape(-1) for x in result[1:]))
+
 
 def close_boundary_loops(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Close every boundary loop of a mesh with a fan to the loop's centroid.
@@ -18,8 +56,8 @@ def close_boundary_loops(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.nd
     """
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key = np.sort(edges, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    boundary = edges[counts[inverse.ravel()] == 1]  # directed as in their face
+    _, inverse, counts = unique_rows(key, return_inverse=True, return_counts=True)
+    boundary = edges[counts[inverse] == 1]  # directed as in their face
     if len(boundary) == 0:
         return vertices, faces
     nxt = {int(a): int(b) for a, b in boundary}

@@ -328,6 +328,11 @@ def check_sparse_blendshapes(asset: UsdAsset, prim: Usd.Prim) -> list[Issue]:
     return issues
 
 
+def _one_point(values: np.ndarray) -> bool:
+    """Whether all (N, 3) displacements are one and the same (one point, copied at UV seams)."""
+    return len(values) == 0 or bool(np.all(values == values[0]))
+
+
 @rule(
     name=GLB_SPARSE_MORPHS,
     doc="A glb with morph targets states its sparse bound (asset.extras.ganhead.blendshapeMinOffset, metres), and "
@@ -375,8 +380,7 @@ def check_glb_sparse_morph_targets(glb: GlbAsset) -> list[Issue]:
         # a quantised value may round below the bound by up to half a step per component
         floor = float(bound) * (1.0 - _BOUND_SLACK) - 0.5 * step * np.sqrt(3.0)
         small = int(np.sum((length > 0) & (length < floor)))
-        one_point = len(np.unique(values[length > 0], axis=0)) <= 1  # one point, copied at UV seams
-        if small and not one_point:
+        if small and not _one_point(values[length > 0]):
             issues.append(
                 glb.issue(
                     GLB_SPARSE_MORPHS,
