@@ -99,7 +99,9 @@ def fit(
     fit_batch: int = typer.Option(
         2000, "--fit-batch", min=16, help="GANHead fit: near-surface and surface points per step (uniform: 1/8)."
     ),
-    resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="GANHead mesh: grid samples per axis."),
+    resolution: int = typer.Option(
+        256, "--resolution", min=16, max=512, help="GANHead mesh: the extract stage's final MISE grid per axis."
+    ),
     picture_size: int = typer.Option(256, "--picture-size", min=32, max=1024, help="Pixels per picture tile."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the fits' sample draws."),
     flame_model: Path | None = typer.Option(None, "--flame-model", help=FLAME_MODEL_HELP),

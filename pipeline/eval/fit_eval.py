@@ -17,9 +17,11 @@ Per scan of a dataset folder (either layout of `pipeline.data.scans.list_dataset
    ``(p − t) / s``, prepared like training data (`pipeline.data.prepare.prepare_scan`, ``fit_points``
    samples per set) with fit (a) as its FLAME parameters, and fitted by paper eq. 16
    (`pipeline.model.fitting.fit_scan`: codes start from the checkpoint's mean code, β, θ, ψ are
-   refined). The canonical mesh (`pipeline.model.extract_quick.extract_quick` with the fitted β)
-   is deformed into the fitted pose and expression by the model's learned forward skinning and
-   mapped back by s, t. Colour: T's, in the canonical pose.
+   refined). The canonical surface is the one fit mode's assets are made from (the extract stage's
+   MISE + marching cubes at ``resolution``, parts composed), deformed into the fitted pose and
+   expression by the model's learned forward skinning and mapped back by s, t. It is measured with
+   two colourings: ``ganhead``, the scan's colours projected onto it (fit mode's default
+   ``fit.albedo: scan``), and ``ganhead_t``, T's own colour (``fit.albedo: model``, the paper's).
 4. **Face region**: the head model's ``face_mask`` (plus its eyeballs) transferred to the scan by
    nearest vertex of the posed fit (a): a scan vertex is in the face region when its nearest fitted
    vertex is and lies within `FACE_GATE_M` (1 cm, model metres, times s) of it, so hair over the
@@ -39,7 +41,7 @@ Written to ``REPORT_DIR``:
   face-region column groups), then one row per scan and method, and the definitions;
 - ``<id>/compare.png``: scan, FLAME fit, GANHead fit in colour, the face region, and error maps
   (distance to the other surface, normalised units, blue 0 → red ≥ 0.05);
-- ``<id>/flame_fit.ply``, ``<id>/ganhead_fit.ply``: the fitted surfaces with vertex colours in the
+- ``<id>/{flame,ganhead,ganhead_t}_fit.ply``: the fitted surfaces with vertex colours in the
   scan file's own frame and units (`pipeline.data.scans.Normalization.to_scan`).
 """
 
@@ -86,8 +88,12 @@ COLOR_SAMPLES = 50_000  # scan colour samples for the FLAME column's per-vertex 
 COLOR_SEED = 2  # differs from the metric seeds (0 GT, 1 prediction)
 ERROR_MAP_POINTS = 30_000  # samples of the other surface behind an error map
 ERROR_MAP_MAX = 0.05  # normalised units shown as full red (the F-score threshold)
-METHODS = ("flame", "ganhead")
-METHOD_NAMES = {"flame": "FLAME-layout head model (fit alone)", "ganhead": "GANHead (eq. 16 fit)"}
+METHODS = ("flame", "ganhead", "ganhead_t")
+METHOD_NAMES = {
+    "flame": "FLAME-layout head model (fit alone)",
+    "ganhead": "GANHead (eq. 16 fit), scan albedo (fit mode's asset)",
+    "ganhead_t": "GANHead (eq. 16 fit), T's colour (the paper's)",
+}
 DEFORM_CHUNK = 65_536
 
 
@@ -101,7 +107,7 @@ class FitEvalSettings:
         flame_samples: scan samples the FLAME-layout fit uses.
         fit_points: prepared samples per set for the GANHead fit (b).
         fit: the GANHead fitting settings (steps, batch sizes, learning rates).
-        resolution: grid samples per axis of GANHead's extracted mesh.
+        resolution: the final MISE grid per axis of GANHead's extracted surface (the assets' default).
         face_gate_m: the face region's distance gate, head-model metres.
         picture_size: pixels per tile of ``compare.png``.
         limit: evaluate at most this many scans (dataset order); None = all.
@@ -113,7 +119,7 @@ class FitEvalSettings:
     flame_samples: int = 20_000
     fit_points: int = 20_000
     fit: FitConfig = field(default_factory=FitConfig)
-    resolution: int = 80
+    resolution: int = 256
     face_gate_m: float = FACE_GATE_M
     picture_size: int = 256
     limit: int | None = None
@@ -262,8 +268,15 @@ def fit_flame_surface(scan: Scan, head: HeadModel, settings: FitEvalSettings) ->
 
 def fit_ganhead_surface(
     scan: Scan, flame_fit: FlameFit, head: HeadModel, trained: TrainedModel, settings: FitEvalSettings
-) -> FittedSurface:
+) -> dict[str, FittedSurface]:
     """Column (b): GANHead fitted to the scan (paper eq. 16), starting from the FLAME-layout fit.
+
+    The surface is what fit mode delivers: the extract stage's surface (`extract_canonical`, MISE
+    at ``settings.resolution``, parts composed), deformed into the fitted pose and expression by the
+    model's learned skinning. It comes with two colourings: ``"ganhead"`` the scan's colours
+    projected onto it (`pipeline.build.scan_albedo.project_scan`, fit mode's default
+    ``fit.albedo: scan``; the model's where the scan has no surface within 4 mm) and
+    ``"ganhead_t"`` T's own colour (``fit.albedo: model``, the paper's).
 
     Args:
         scan: the scan, scan model frame.
@@ -278,10 +291,13 @@ def fit_ganhead_surface(
     """
     import torch
 
+    from pipeline.build.fields import ganhead_fields
+    from pipeline.build.scan_albedo import project_scan, scan_samples
     from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
-    from pipeline.model.extract_quick import extract_quick
+    from pipeline.errors import WorkFailed
     from pipeline.model.fitting import fit_scan, fit_target_from_arrays
     from pipeline.model.sampling import mean_codes
+    from pipeline.stages.extract import ExtractSettings, extract_canonical
 
     t0 = time.perf_counter()
     model = trained.model
@@ -291,33 +307,55 @@ def fit_ganhead_surface(
     arrays = prepare_scan(metric, HeadFit(head), PrepareSettings(points=settings.fit_points, seed=settings.seed))
     target = fit_target_from_arrays({k: np.asarray(v) for k, v in arrays.items()}, model.frame, str(scan.source))
     result = fit_scan(model, target, mean_codes(trained.code_stats), settings.fit)
-    mesh = extract_quick(model, result.codes, betas=result.betas, resolution=settings.resolution)
+    betas = result.betas[0].numpy().astype(np.float64)
+    expression, pose = result.expression[0].numpy(), result.pose[0].numpy()
+    codes = result.codes
     with torch.no_grad():
+        # the fit mode's asset surface: the extract stage's MISE + marching cubes and parts
+        fields = ganhead_fields(
+            model, codes.z_shape[0].numpy(), codes.z_detail[0].numpy(), codes.z_color[0].numpy(), betas, DEFORM_CHUNK
+        )
+        start = min(ExtractSettings().mise_start, settings.resolution)
+        extract = ExtractSettings(resolution=settings.resolution, mise_start=start)
+        surface = extract_canonical(fields, extract, DEFORM_CHUNK)
+        if surface.faces.shape[0] == 0:
+            raise WorkFailed("ganhead eval fit: the fitted occupancy has no surface inside the extraction grid")
+        model_rgb, normal = fields.surface(surface.points)
+        scan_rgb, _, scan_share = project_scan(
+            model, betas, expression, pose, surface.points, model_rgb, normal, scan_samples(metric, seed=settings.seed)
+        )
         subject = model.subject(result.betas, result.expression, result.pose)
-        x_c = torch.from_numpy(np.ascontiguousarray(mesh.vertices, np.float32))
+        x_c = torch.from_numpy(np.ascontiguousarray(surface.points, np.float32))
         parts = [
             model.deformer.deform(x_c[None, k : k + DEFORM_CHUNK], subject)[0] for k in range(0, len(x_c), DEFORM_CHUNK)
         ]
         x_d = torch.cat(parts).numpy().astype(np.float64)
-    verts, faces, colors = _finite_part(s * model.frame.to_metres(x_d) + t, mesh.faces, mesh.colors)
+    rgb = {"scan": scan_rgb, "model": model_rgb}
+    albedo = {k: np.round(np.clip(v, 0.0, 1.0) * 255).astype(np.uint8) for k, v in rgb.items()}
+    verts, faces, keep = _finite_part(s * model.frame.to_metres(x_d) + t, surface.faces)
     info = {
         "before": {k: _round(v) for k, v in result.before.items()},
         "after": {k: _round(v) for k, v in result.after.items()},
-        "resolution": mesh.resolution,
+        "resolution": settings.resolution,
         "vertices": int(len(verts)),
+        "parts": list(surface.part_names),
+        "scan_albedo_fraction": round(scan_share, 4),
         "seconds": round(time.perf_counter() - t0, 3),
     }
-    return FittedSurface(verts, faces, colors, info)
+    return {
+        "ganhead": FittedSurface(verts, faces, albedo["scan"][keep], info),
+        "ganhead_t": FittedSurface(verts, faces, albedo["model"][keep], info),
+    }
 
 
-def _finite_part(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Drop vertices that became non-finite (a singular skinning transform) and the faces using them."""
+def _finite_part(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop non-finite vertices and the faces that use them; returns vertices, faces, kept mask."""
     ok = np.isfinite(vertices).all(axis=1)
     if ok.all():
-        return vertices, np.asarray(faces, np.int64), colors
+        return vertices, np.asarray(faces, np.int64), ok
     remap = np.cumsum(ok) - 1
     keep = ok[faces].all(axis=1)
-    return vertices[ok], remap[faces[keep]].astype(np.int64), colors[ok]
+    return vertices[ok], remap[faces[keep]].astype(np.int64), ok
 
 
 def _round(value: Any, digits: int = 6) -> float | None:
@@ -375,7 +413,8 @@ def compare_picture(
 ) -> np.ndarray:
     """The side-by-side picture of one scan: (H, W, 3) uint8.
 
-    Row 1: scan, FLAME fit, GANHead fit (own colours), the face region on the scan. Row 2: the scan
+    Row 1: scan, FLAME fit, GANHead fit with the scan's albedo and with T's colour, the face region
+    on the scan. Row 2: the scan
     coloured by its distance to the FLAME fit, each fit coloured by its distance to the scan, the
     scan coloured by its distance to the GANHead fit (normalised units, blue 0 → red ≥ 0.05; grey
     below the crop plane). A missing fit leaves a blank tile.
@@ -422,7 +461,9 @@ def compare_picture(
         bottom.append(img)
         what = f"scan to {key}" if scan_side else f"{key} to scan"
         labels.append(f"{what}: mean {mean:.4f}")
-    return contact_sheet(top + bottom, labels, columns=4, title=title)
+    bottom.append(blank)  # ganhead_t shares ganhead's geometry: its error maps are the same
+    labels.append("ganhead_t: same geometry")
+    return contact_sheet(top + bottom, labels, columns=len(top), title=title)
 
 
 # ------------------------------------------------------------------------------------------ one scan
@@ -478,12 +519,12 @@ def evaluate_scan(
     face_mask = face_mask_from_fit(scan.vertices, flame_surface.vertices, head, settings.face_gate_m * flame_fit.scale)
     if trained is not None:
         try:
-            fits["ganhead"] = fit_ganhead_surface(scan, flame_fit, head, trained, settings)
+            fits.update(fit_ganhead_surface(scan, flame_fit, head, trained, settings))
         except (ScanError, WorkFailed) as err:
             errors["ganhead"] = err.line if isinstance(err, ScanError) else err.message
-            fits["ganhead"] = None
+            fits["ganhead"] = fits["ganhead_t"] = None
     else:
-        fits["ganhead"] = None
+        fits["ganhead"] = fits["ganhead_t"] = None
         errors["ganhead"] = "not run (--flame-only)"
     metrics: dict[str, RegionMetrics | None] = {}
     files: dict[str, str] = {}
