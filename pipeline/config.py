@@ -501,10 +501,10 @@ def config_reference() -> str:
             out.append(f"| `{key}` | {_type_text(props[name])} | `{default}` | {description} |")
         return out
 
-    for name, info in Config.model_fields.items():
+    for number, (name, info) in enumerate(Config.model_fields.items(), 1):
         section = info.alias or name
         owner = f"the `{owners[section]}` stage's Settings" if section in owners else "the runner"
-        lines += ["", f"## `{section}`: {info.description}", "", f"Defined by {owner}.", ""]
+        lines += ["", f"## {number}. `{section}`: {info.description}", "", f"Defined by {owner}.", ""]
         lines += ["| key | type | default | description |", "|---|---|---|---|"]
         lines += rows(info.annotation, f"{section}.")
     return "\n".join(lines) + "\n"
