@@ -18,8 +18,10 @@ normalisation, crop 0.02 above the GT's bust cut, ``points`` samples per surface
 - **Animation checks** per sample, with the FLAME-layout template (β = 0) as the reference:
   - *the mouth opens with the jaw*: the jaw is opened ``jaw_open`` rad beyond the canonical pose;
     ``opening_mm`` is how much farther the lower-lip points move down than the upper-lip points
-    (avatar points within 1 cm of the template's ``upper_lip`` / ``lower_lip`` landmarks in the
-    canonical pose). Passes when it reaches half the template's own opening.
+    (area-uniform samples of the avatar's surface within 1 cm of the template's ``upper_lip`` /
+    ``lower_lip`` landmarks in the canonical pose, `LIP_SAMPLES` drawn over the whole surface;
+    the template's own vertices for the template). Passes when it reaches half the template's
+    own opening.
   - *expressions move the face and not the hair*: ψ ~ N(0, ``expression_scale``²) (seed
     ``expression_seed``) in the canonical pose; mean displacement of the face-region points
     (nearest template vertex in the head model's ``face_mask``, within 1 cm of it) and of the
@@ -59,6 +61,7 @@ REPORT_NAME = "generate.json"
 TABLE_NAME = "generate.md"
 SHEET_NAME = "samples.png"
 LIP_GATE_M = 0.01
+LIP_SAMPLES = 200_000  # surface samples per avatar drawn for the mouth check (those near the lips are kept)
 FACE_GATE_M = 0.01
 HAIR_GATE_M = 0.015
 BROW_ABOVE_EYES_M = 0.02
@@ -344,6 +347,27 @@ def _lip_opening_mm(rest_m: np.ndarray, moved_m: np.ndarray, regions: TemplateRe
     return float((dy[up].mean() - dy[low].mean()) * 1e3), int(up.sum()), int(low.sum())
 
 
+def lip_points(sample: Sample, frame: Any, regions: TemplateRegions, count: int = LIP_SAMPLES) -> np.ndarray:
+    """(N, 3) float64 area-uniform samples of a sample's surface near the template's lips, model frame.
+
+    ``count`` samples are drawn over the whole neutral canonical mesh (seed 0) and those within
+    `LIP_GATE_M` of the ``upper_lip`` or ``lower_lip`` landmark are kept, so the mouth check
+    measures the lips' surface, not the few mesh vertices that happen to lie there.
+    """
+    from pipeline.data.occupancy import sample_surface
+
+    if regions.upper_lip is None or regions.lower_lip is None or len(sample.faces) == 0:
+        return np.zeros((0, 3))
+    points, _, _ = sample_surface(
+        np.asarray(sample.x_n, np.float64), np.asarray(sample.faces), count, np.random.default_rng(0)
+    )
+    metres = np.asarray(frame.to_metres(points))
+    near = np.minimum(
+        np.linalg.norm(metres - regions.upper_lip, axis=1), np.linalg.norm(metres - regions.lower_lip, axis=1)
+    )
+    return points[near < LIP_GATE_M]
+
+
 def _mean_mm(displacement_m: np.ndarray, mask: np.ndarray) -> float:
     return float(displacement_m[mask].mean() * 1e3) if mask.any() else math.nan
 
@@ -379,7 +403,9 @@ def animation_checks(
         rest = s.metres
         opened = np.asarray(frame.to_metres(deform(trained, s.x_n, None, jaw_pose)))
         expressed = np.asarray(frame.to_metres(deform(trained, s.x_n, psi, None, s.gate)))
-        opening, n_up, n_low = _lip_opening_mm(rest, opened, regions)
+        lips = lip_points(s, frame, regions)
+        lips_opened = np.asarray(frame.to_metres(deform(trained, lips, None, jaw_pose)))
+        opening, n_up, n_low = _lip_opening_mm(np.asarray(frame.to_metres(lips)), lips_opened, regions)
         disp = np.linalg.norm(expressed - rest, axis=1)
         pictures[s.id] = (opened, disp)
         face, hair = avatar_regions(rest, regions)
