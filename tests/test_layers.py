@@ -36,7 +36,7 @@ SOURCES = ("pipeline", "exporters")
 LAYERS: list[tuple[str, int, tuple[str, ...]]] = [
     ("testing", 100, ("pipeline.testing",)),  # test support: nothing in production imports it
     ("cli", 90, ("pipeline.cli", "pipeline.__main__")),
-    ("bench", 88, ("pipeline.bench",)),  # `ganhead bench`: names its benches by dotted path
+    ("benchmarks", 88, ("pipeline.benchmarks",)),  # `ganhead bench`: every bench, named by dotted path
     ("api", 85, ("pipeline.api",)),  # the stable facade for stage and rule authors
     ("eval", 82, ("pipeline.eval",)),  # above model/geometry; uses training's fit targets
     ("training", 80, ("pipeline.training",)),  # needs model and data; nothing below imports it

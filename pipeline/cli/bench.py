@@ -33,7 +33,7 @@ def bench(
 ) -> None:
     """Run the benchmarks and write a JSON report plus a table on the terminal."""
     from pipeline.atomic import atomic_write_text
-    from pipeline.bench import run_benches, speed_markdown, write_json
+    from pipeline.benchmarks import run_benches, speed_markdown, write_json
 
     report = run_benches(only or None, progress=lambda name: console.print(f"[dim]bench {name} ...[/]"))
     write_json(report, out)

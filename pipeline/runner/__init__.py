@@ -6,7 +6,6 @@
   sha256(stage, version, settings, input hashes, model hash).
 - `LocalExecutor`, `RayExecutor` (`executors`): where avatars are built.
 - `run_batch` (`batch`): config in, ``OUT/`` (assets, manifest, contact sheet) out.
-- `bench_run` (`bench`): avatars/minute with 1 and 2 workers and per-stage times.
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ _EXPORTS = {
     "BatchResult": "batch",
     "avatar_seed": "batch",
     "run_batch": "batch",
-    "bench_run": "bench",
     "ArtifactCache": "cache",
     "stage_key": "cache",
     "LocalExecutor": "executors",
@@ -43,7 +41,6 @@ _EXPORTS = {
 
 if TYPE_CHECKING:
     from pipeline.runner.batch import BatchResult, avatar_seed, run_batch
-    from pipeline.runner.bench import bench_run
     from pipeline.runner.cache import ArtifactCache, stage_key
     from pipeline.runner.executors import LocalExecutor, RayExecutor, make_executor
     from pipeline.runner.graph import MODE_STAGES, GraphError, StageGraph, plan
@@ -77,7 +74,6 @@ __all__ = [
     "StageRegistryError",
     "StageSettings",
     "avatar_seed",
-    "bench_run",
     "make_executor",
     "plan",
     "run_batch",

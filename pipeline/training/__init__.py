@@ -1,5 +1,5 @@
 """GANHead training: the prepared cache read per step (`dataset`), the two objectives (`losses`),
-the trainer with exact resume and ``bench_train`` (`trainer`), safetensors checkpoints
+the trainer with exact resume (`trainer`; its bench is `pipeline.benchmarks.train`), safetensors checkpoints
 (`checkpoint`), loss curves (`curves`), a toy cache and tiny preset for tests (`toy_cache`), and
 the recipe of the embedded checkpoint (``tools/recipe/recipe_embedded.sh``, outside the package).
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from pipeline.bench import BENCHES
+from pipeline.benchmarks import BENCHES
 from pipeline.cli import main
 
 

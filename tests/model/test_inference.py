@@ -105,7 +105,7 @@ def test_avatar_fields_equal_the_model_methods(anchored):
 
 
 def test_network_bench_reports_the_share_of_the_matmul_rate():
-    from pipeline.build.bench_fields import bench_network
+    from pipeline.benchmarks.network import bench_network
 
     report = bench_network(points=4096, surface_points=1024, repeats=1)
     assert report["matmul_2048_gflops"] > 0

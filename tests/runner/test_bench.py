@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pipeline.runner import bench_run
+from pipeline.benchmarks.run import bench_run
 
 from .conftest import TINY
 
@@ -19,7 +19,7 @@ def test_bench_run_reports_throughput_and_stage_times():
 
 
 def test_speed_table_states_each_figure_with_its_baseline():
-    from pipeline.bench import machine_info, speed_markdown
+    from pipeline.benchmarks import machine_info, speed_markdown
 
     report = {
         "machine": machine_info(),

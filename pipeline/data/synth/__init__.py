@@ -7,7 +7,7 @@ iris and hair colours, written per the dataset contract of `pipeline.data`.
 
 Modules: `params` (sampling), `sdf` (head SDF, primitives, narrow-band lattice evaluation),
 `hair` (hair families in the neck frame), `texture` (colours, UV baking), `scan` (marching
-cubes, files), `dataset` (parallel generation, ``index.csv``, `bench_synth`), `noise`.
+cubes, files), `dataset` (parallel generation, ``index.csv``; its bench is `pipeline.benchmarks.synth`), `noise`.
 
 Example::
 
@@ -17,7 +17,7 @@ Example::
     synth_dataset("data/synth", SynthSettings(identities=4, expressions=3, seed=0), load_head_model(), workers=2)
 """
 
-from pipeline.data.synth.dataset import SynthReport, SynthSettings, bench_synth, synth_dataset
+from pipeline.data.synth.dataset import SynthReport, SynthSettings, synth_dataset
 from pipeline.data.synth.params import HAIR_FAMILIES, ScanParams, sample_scan_params
 from pipeline.data.synth.scan import DEFAULT_RESOLUTION, SynthScan, build_scan, write_scan
 
@@ -28,7 +28,6 @@ __all__ = [
     "SynthReport",
     "SynthScan",
     "SynthSettings",
-    "bench_synth",
     "build_scan",
     "sample_scan_params",
     "synth_dataset",

@@ -1,4 +1,4 @@
-"""A synthetic dataset: many scans in parallel, ``index.csv``, ``synth.json``, and its benchmark.
+"""A synthetic dataset: many scans in parallel, ``index.csv``, ``synth.json`` (bench: `pipeline.benchmarks.synth`).
 
 Layout written (the dataset contract of `pipeline.data`): ``DIR/index.csv`` with
 ``id,identity,expression,hair_family``, ``DIR/<id>/<id>.ply`` (or ``.obj`` + ``.mtl`` + ``.png``)
@@ -13,16 +13,12 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from pipeline.atomic import atomic_write_text
 from pipeline.data.synth.params import HAIR_FAMILIES, sample_scan_params
@@ -31,7 +27,6 @@ from pipeline.model.head_model import HeadModel
 
 INDEX_NAME = "index.csv"
 MANIFEST_NAME = "synth.json"
-BENCH_SCANS = 4
 
 
 @dataclass(frozen=True)
@@ -257,41 +252,3 @@ def synth_dataset(
     }
     atomic_write_text(out / MANIFEST_NAME, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return SynthReport(out=out, records=records, seconds=time.perf_counter() - t0)
-
-
-def bench_synth(
-    scans: int = BENCH_SCANS,
-    resolution: int = DEFAULT_RESOLUTION,
-    workers: int | None = None,
-    model: HeadModel | None = None,
-) -> dict[str, Any]:
-    """Synthetic-scan throughput at a resolution (default: the CLI's default).
-
-    Generates ``scans`` scans (one expression per identity) into a temporary folder with
-    ``workers`` processes (default: min(2, cores), the 2-core target machine) and reports
-    scans per minute (target ≥ 10 on 2 cores at the default resolution).
-
-    Returns:
-        ``{"name", "scans", "resolution", "workers", "seconds", "scans_per_minute",
-        "seconds_per_scan", "mean_faces", "watertight", "target_scans_per_minute"}``.
-    """
-    from pipeline.model.head_model import load_head_model
-
-    model = model if model is not None else load_head_model()
-    workers = workers if workers is not None else min(2, os.cpu_count() or 1)
-    settings = SynthSettings(identities=scans, expressions=1, seed=12345, resolution=resolution)
-    with tempfile.TemporaryDirectory(prefix="ganhead-bench-synth-") as tmp:
-        report = synth_dataset(tmp, settings, model, workers=workers)
-    ok = [r for r in report.records if not r.error]
-    return {
-        "name": "synth",
-        "scans": len(report.records),
-        "resolution": resolution,
-        "workers": workers,
-        "seconds": round(report.seconds, 3),
-        "scans_per_minute": round(60.0 * len(ok) / max(report.seconds, 1e-9), 2),
-        "seconds_per_scan": round(float(np.mean([r.seconds for r in report.records])), 3),
-        "mean_faces": int(np.mean([r.faces for r in ok])) if ok else 0,
-        "watertight": all(r.watertight for r in ok) and len(ok) == len(report.records),
-        "target_scans_per_minute": 10.0,
-    }

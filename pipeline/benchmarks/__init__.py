@@ -1,8 +1,12 @@
 """``ganhead bench``: speed and memory of each part, measured on this machine, as JSON.
 
-Each entry of `BENCHES` names a function ``() -> dict[str, float | int | str]`` by dotted path;
-they are imported only when run, so a bench of an unfinished part cannot break the others.
-Numbers are reported, never asserted: tests only check that the benches run.
+Every benchmark lives in this package, one module per bench (``flame``, ``render``, ``model``,
+``network``, ``synth``, ``fit_flame``, ``prepare``, ``extract``, ``run``, ``train``, ``fit``);
+this module holds the suite: `BENCHES`, `run_benches`, the machine line and the README's speed
+table (`speed_markdown`). Each entry of `BENCHES` names a function
+``() -> dict[str, float | int | str]`` by dotted path; they are imported only when run, so a bench
+of an unfinished part cannot break the others. Numbers are reported, never asserted: tests only
+check that the benches run.
 """
 
 from __future__ import annotations
@@ -20,17 +24,17 @@ from typing import Any
 from pipeline.atomic import atomic_write_text
 
 BENCHES: dict[str, str] = {
-    "flame": "pipeline.bench:bench_flame",
-    "render": "pipeline.render.bench:bench_render",
-    "model": "pipeline.model.bench_model:bench_model",
-    "network": "pipeline.build.bench_fields:bench_network",
-    "synth": "pipeline.data.synth:bench_synth",
-    "fit_flame": "pipeline.data.fit_flame:bench_fit_flame",
-    "prepare": "pipeline.data.prepare:bench_prepare",
-    "extract": "pipeline.stages.extract:bench_extract",
-    "run": "pipeline.runner.bench:bench_run",
-    "train": "pipeline.training.trainer:bench_train",
-    "fit": "pipeline.eval.bench_fit:bench_fit",
+    "flame": "pipeline.benchmarks.flame:bench_flame",
+    "render": "pipeline.benchmarks.render:bench_render",
+    "model": "pipeline.benchmarks.model:bench_model",
+    "network": "pipeline.benchmarks.network:bench_network",
+    "synth": "pipeline.benchmarks.synth:bench_synth",
+    "fit_flame": "pipeline.benchmarks.fit_flame:bench_fit_flame",
+    "prepare": "pipeline.benchmarks.prepare:bench_prepare",
+    "extract": "pipeline.benchmarks.extract:bench_extract",
+    "run": "pipeline.benchmarks.run:bench_run",
+    "train": "pipeline.benchmarks.train:bench_train",
+    "fit": "pipeline.benchmarks.fit:bench_fit",
 }
 
 
@@ -61,41 +65,6 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def _best_of(fn: Callable[[], Any], repeats: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
-def bench_flame(batch: int = 64) -> dict[str, Any]:
-    """FLAME layer forward (and backward) on the embedded head model, CPU."""
-    import torch
-
-    from pipeline.model.flame import FlameLayer
-    from pipeline.model.head_model import load_head_model
-
-    model = load_head_model()
-    layer = FlameLayer(model)
-    gen = torch.Generator().manual_seed(0)
-    betas = torch.randn(batch, 100, generator=gen)
-    expression = torch.randn(batch, 50, generator=gen)
-    pose = torch.randn(batch, 15, generator=gen) * 0.2
-    with torch.no_grad():
-        forward = _best_of(lambda: layer(betas, expression, pose))
-    betas.requires_grad_(True)
-    backward = _best_of(lambda: layer(betas, expression, pose).vertices.sum().backward())
-    return {
-        "vertices": model.n_vertices,
-        "batch": batch,
-        "forward_ms": round(forward * 1e3, 2),
-        "forward_heads_per_s": round(batch / forward, 1),
-        "forward_backward_ms": round(backward * 1e3, 2),
-    }
 
 
 def run_benches(names: list[str] | None = None, progress: Callable[[str], None] | None = None) -> dict[str, Any]:

@@ -29,7 +29,7 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
     """
     import torch
 
-    from pipeline.build.bench_fields import matmul_gflops
+    from pipeline.benchmarks.network import matmul_gflops
     from pipeline.data.synth.dataset import SynthSettings, synth_dataset
     from pipeline.eval.fit_eval import FitEvalSettings, evaluate_fits
     from pipeline.model.checkpoint import load_trained, resolve_checkpoint
