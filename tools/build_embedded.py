@@ -51,6 +51,8 @@ if __package__ in (None, ""):  # run as a script: the repository root holds the 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.atomic import atomic_path  # noqa: E402
+from pipeline.data.scans import ScanError  # noqa: E402
+from pipeline.data.scans.obj import parse_obj_records  # noqa: E402
 
 ANNY_VERSION = "0.6.2"
 ANNY_WHEEL = f"anny-{ANNY_VERSION}-py3-none-any.whl"
@@ -174,23 +176,18 @@ class BaseMesh:
     face_groups: list[str]  # the ``g`` group of each polygon
 
 
-def parse_obj(text: str) -> BaseMesh:
-    """Parse base.obj: ``v``, ``vt``, ``g`` and ``f v/vt ...`` records."""
-    v, vt, faces, fuv, groups = [], [], [], [], []
-    group = ""
-    for line in text.splitlines():
-        if line.startswith("v "):
-            v.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("vt "):
-            vt.append([float(x) for x in line.split()[1:3]])
-        elif line.startswith("g "):
-            group = line.split()[1]
-        elif line.startswith("f "):
-            corners = [c.split("/") for c in line.split()[1:]]
-            faces.append([int(c[0]) - 1 for c in corners])
-            fuv.append([int(c[1]) - 1 for c in corners])
-            groups.append(group)
-    return BaseMesh(np.asarray(v), np.asarray(vt), faces, fuv, groups)
+def parse_obj(text: str, name: str = "mpfb2/3dobjs/base.obj") -> BaseMesh:
+    """base.obj's ``v``, ``vt``, ``g`` and ``f v/vt ...`` records, read by the scan ingest's OBJ parser.
+
+    Raises:
+        ScanError: a malformed record, or a face without texture coordinates (``name`` in the message).
+    """
+    path = Path(name)
+    rec = parse_obj_records(text, path)
+    if any(uvs is None for uvs in rec.polygon_uvs):
+        raise ScanError(path, "faces", "every face of the base mesh needs texture coordinates")
+    face_uvs = [list(uvs) for uvs in rec.polygon_uvs if uvs is not None]
+    return BaseMesh(rec.points(path), rec.uvs(path), rec.polygons, face_uvs, rec.polygon_groups)
 
 
 def parse_target(data: bytes) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +101,108 @@ def _obj_floats(rows: list[list[str]], path: Path, lines: list[int], what: str, 
         raise
 
 
+@dataclass
+class ObjRecords:
+    """An OBJ file's records as written: polygons are not triangulated, indices are 0-based.
+
+    Attributes:
+        v_rows, vt_rows: the numbers of each ``v`` / ``vt`` record, as text (`points`, `uvs`).
+        v_lines, vt_lines: their line numbers, for messages.
+        polygons: vertex indices of each ``f`` record.
+        polygon_uvs: texture-coordinate indices of each ``f`` record, or None where it has none.
+        polygon_materials: index into ``material_names`` of each ``f`` record (-1: no ``usemtl`` yet).
+        polygon_groups: the ``g`` group each ``f`` record is in (``""`` before any).
+        material_names: the ``usemtl`` names in order of first use.
+        mtllibs: (line number, text) of each ``mtllib`` record.
+    """
+
+    v_rows: list[list[str]] = field(default_factory=list)
+    v_lines: list[int] = field(default_factory=list)
+    vt_rows: list[list[str]] = field(default_factory=list)
+    vt_lines: list[int] = field(default_factory=list)
+    polygons: list[list[int]] = field(default_factory=list)
+    polygon_uvs: list[list[int] | None] = field(default_factory=list)
+    polygon_materials: list[int] = field(default_factory=list)
+    polygon_groups: list[str] = field(default_factory=list)
+    material_names: list[str] = field(default_factory=list)
+    mtllibs: list[tuple[int, str]] = field(default_factory=list)
+
+    def points(self, path: Path) -> np.ndarray:
+        """(V, 3) float64 vertex positions (file frame and units).
+
+        Raises:
+            ScanError: a record with too few numbers, or one that is not a number.
+        """
+        return _obj_floats(self.v_rows, path, self.v_lines, "vertex", 3)
+
+    def uvs(self, path: Path) -> np.ndarray:
+        """(T, 2) float64 texture coordinates.
+
+        Raises:
+            ScanError: a record with too few numbers, or one that is not a number.
+        """
+        return _obj_floats(self.vt_rows, path, self.vt_lines, "texture coordinate", 2)
+
+
+def parse_obj_records(text: str, path: Path) -> ObjRecords:
+    """The ``v``, ``vt``, ``f``, ``g``, ``usemtl`` and ``mtllib`` records of an OBJ text.
+
+    Args:
+        text: the file's text.
+        path: the file, for messages.
+
+    Raises:
+        ScanError: a malformed face record (too few corners, mixed or bad index forms, an index out
+            of range): what a truncated file shows.
+    """
+    rec = ObjRecords()
+    mat_index: dict[str, int] = {}
+    current = -1
+    group = ""
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not line or line[0] == "#":
+            continue
+        parts = line.split()
+        if not parts:
+            continue
+        key = parts[0]
+        if key == "v":
+            rec.v_rows.append(parts[1:])
+            rec.v_lines.append(lineno)
+        elif key == "vt":
+            rec.vt_rows.append(parts[1:])
+            rec.vt_lines.append(lineno)
+        elif key == "f":
+            tokens = parts[1:]
+            if len(tokens) < 3:
+                raise ScanError(
+                    path, f"line {lineno}", f"a face needs at least 3 vertices, got {len(tokens)} (truncated file?)"
+                )
+            split = [t.split("/") for t in tokens]
+            form = (len(split[0]), len(split[0]) > 1 and split[0][1] != "")
+            if any((len(s), len(s) > 1 and s[1] != "") != form for s in split):
+                raise ScanError(path, f"line {lineno}", "mixed vertex reference forms in one face (truncated file?)")
+            if form[0] > 3 or (form[0] == 3 and any(s[2] == "" for s in split)):
+                raise ScanError(path, f"line {lineno}", f"bad vertex reference {tokens} (truncated file?)")
+            count, uv_count = len(rec.v_rows), len(rec.vt_rows)
+            rec.polygons.append([_obj_index(s[0], count, path, lineno, "vertex") for s in split])
+            uvs = [_obj_index(s[1], uv_count, path, lineno, "texture") for s in split] if form[1] else None
+            rec.polygon_uvs.append(uvs)
+            rec.polygon_materials.append(current)
+            rec.polygon_groups.append(group)
+        elif key == "g":
+            group = parts[1] if len(parts) > 1 else ""
+        elif key == "usemtl":
+            name = " ".join(parts[1:])
+            if name not in mat_index:
+                mat_index[name] = len(rec.material_names)
+                rec.material_names.append(name)
+            current = mat_index[name]
+        elif key == "mtllib":
+            rec.mtllibs.append((lineno, line.split(None, 1)[1].strip() if len(parts) > 1 else ""))
+    return rec
+
+
 def read_obj(path: str | Path, root: str | Path | None = None) -> _MeshData:
     """Read an OBJ with its materials and textures (file frame and units).
 
@@ -117,64 +219,20 @@ def read_obj(path: str | Path, root: str | Path | None = None) -> _MeshData:
         text = path.read_bytes().decode("utf-8", errors="replace")
     except OSError as err:
         raise ScanError(path, "file", f"not readable ({err})") from err
-    v_rows: list[list[str]] = []
-    v_lines: list[int] = []
-    vt_rows: list[list[str]] = []
-    vt_lines: list[int] = []
+    rec = parse_obj_records(text, path)
+    v_rows, mtllibs, mat_names = rec.v_rows, rec.mtllibs, rec.material_names
     fv: list[int] = []
     ft: list[int] = []
     fmat: list[int] = []
-    mtllibs: list[tuple[int, str]] = []
-    mat_names: list[str] = []
-    mat_index: dict[str, int] = {}
-    current = -1
-    any_uv = False
-    for lineno, line in enumerate(text.splitlines(), 1):
-        if not line or line[0] == "#":
-            continue
-        parts = line.split()
-        if not parts:
-            continue
-        key = parts[0]
-        if key == "v":
-            v_rows.append(parts[1:])
-            v_lines.append(lineno)
-        elif key == "vt":
-            vt_rows.append(parts[1:])
-            vt_lines.append(lineno)
-        elif key == "f":
-            tokens = parts[1:]
-            if len(tokens) < 3:
-                raise ScanError(
-                    path, f"line {lineno}", f"a face needs at least 3 vertices, got {len(tokens)} (truncated file?)"
-                )
-            split = [t.split("/") for t in tokens]
-            form = (len(split[0]), len(split[0]) > 1 and split[0][1] != "")
-            if any((len(s), len(s) > 1 and s[1] != "") != form for s in split):
-                raise ScanError(path, f"line {lineno}", "mixed vertex reference forms in one face (truncated file?)")
-            if form[0] > 3 or (form[0] == 3 and any(s[2] == "" for s in split)):
-                raise ScanError(path, f"line {lineno}", f"bad vertex reference {tokens} (truncated file?)")
-            vids = [_obj_index(s[0], len(v_rows), path, lineno, "vertex") for s in split]
-            tids = [_obj_index(s[1], len(vt_rows), path, lineno, "texture") for s in split] if form[1] else None
-            any_uv = any_uv or form[1]
-            for k in range(1, len(vids) - 1):
-                fv.extend((vids[0], vids[k], vids[k + 1]))
-                if tids is not None:
-                    ft.extend((tids[0], tids[k], tids[k + 1]))
-                else:
-                    ft.extend((-1, -1, -1))
-                fmat.append(current)
-        elif key == "usemtl":
-            name = " ".join(parts[1:])
-            if name not in mat_index:
-                mat_index[name] = len(mat_names)
-                mat_names.append(name)
-            current = mat_index[name]
-        elif key == "mtllib":
-            mtllibs.append((lineno, line.split(None, 1)[1].strip() if len(parts) > 1 else ""))
+    for vids, tids, material in zip(rec.polygons, rec.polygon_uvs, rec.polygon_materials, strict=True):
+        for k in range(1, len(vids) - 1):  # fan triangulation
+            fv.extend((vids[0], vids[k], vids[k + 1]))
+            ft.extend((tids[0], tids[k], tids[k + 1]) if tids is not None else (-1, -1, -1))
+            fmat.append(material)
+    any_uv = any(t is not None for t in rec.polygon_uvs)
     if not v_rows:
         raise ScanError(path, "vertices", "no vertex records (not an OBJ file?)")
-    coords = _obj_floats(v_rows, path, v_lines, "vertex", 3)
+    coords = rec.points(path)
     data = _MeshData(vertices=coords, faces=np.asarray(fv, np.int64).reshape(-1, 3), files=[path])
     if len(data.faces) == 0:
         raise ScanError(path, "faces", "no faces (a point cloud, or a file truncated before its faces)")
@@ -187,7 +245,7 @@ def read_obj(path: str | Path, root: str | Path | None = None) -> _MeshData:
                 "no face (truncated file?)"
             )  # fmt: skip
     if all(len(r) >= 6 for r in v_rows):
-        colors = _obj_floats([r[3:6] for r in v_rows], path, v_lines, "vertex colour", 3)
+        colors = _obj_floats([r[3:6] for r in v_rows], path, rec.v_lines, "vertex colour", 3)
         if colors.max(initial=0) > 1.0:
             colors = colors / 255.0
         data.vertex_colors = np.clip(colors, 0, 1).astype(np.float32)
@@ -231,7 +289,7 @@ def read_obj(path: str | Path, root: str | Path | None = None) -> _MeshData:
             raise ScanError(
                 path, "faces", f"{int(missing.sum())} faces of a textured material have no texture coordinates"
             )
-        uvs = _obj_floats(vt_rows, path, vt_lines, "texture coordinate", 2) if any_uv else None
+        uvs = rec.uvs(path) if any_uv else None
         total = sum(t.pixels().shape[0] * t.pixels().shape[1] for t in tiles)
         if total > MAX_TEXTURE_PIXELS:
             raise ScanError(path, "textures", f"{total} texture pixels in all is more than {MAX_TEXTURE_PIXELS}")

@@ -14,7 +14,7 @@ seams), and each component is coloured in its own frame so the pattern sticks to
 - body: skin or a top with a neckline, in the root joint's frame.
 
 All colours are sRGB floats in [0, 1]. `bake_texture` evaluates the same function at the texels
-of an xatlas UV atlas to get a PNG texture.
+of an xatlas UV atlas (`pipeline.geometry.uv.unwrap`) to get a PNG texture.
 """
 
 from __future__ import annotations
@@ -325,6 +325,8 @@ class ScanColours:
 
 # ------------------------------------------------------------------------------------------ UV baking
 
+ATLAS_PADDING = 2  # texels between charts in xatlas' packing (``padding`` dilates the colours past them)
+
 
 def bake_texture(
     vertices: np.ndarray, faces: np.ndarray, colour_fn: object, size: int = 1024, padding: int = 4
@@ -342,23 +344,13 @@ def bake_texture(
         (uvs (T, 2) float32 in [0, 1] with the origin bottom-left, uv_faces (F, 3) int32 into
         ``uvs``, image (size, size, 3) uint8 sRGB with row 0 at the top).
     """
-    import xatlas
     from scipy import ndimage
 
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.uint32))
-    chart = xatlas.ChartOptions()
-    pack = xatlas.PackOptions()
-    pack.resolution = int(size)
-    pack.padding = 2
-    pack.bilinear = True
-    atlas.generate(chart, pack)
-    vmapping, uv_faces, uvs = atlas[0]
-    if len(uv_faces) != len(faces):
-        raise RuntimeError(f"xatlas returned {len(uv_faces)} faces for {len(faces)}")
-    # xatlas keeps the face order; vmapping[i] is the source vertex of atlas vertex i
-    if not np.array_equal(vmapping[uv_faces], faces):
-        raise RuntimeError("xatlas changed the face order")
+    from pipeline.geometry.uv import unwrap
+
+    # charts 2 texels apart, never area-limited (a scan's atlas, not a LOD's); the face order is kept
+    layout = unwrap(vertices, faces, size, ATLAS_PADDING, max_chart_fraction=None)
+    uvs, uv_faces = layout.uvs, layout.uv_faces
     image = np.zeros((size, size, 3), np.float32)
     filled = np.zeros((size, size), bool)
     pix_uv = uvs.astype(np.float64) * size  # texel space, x right, y up
