@@ -190,7 +190,8 @@ def close_lids(points: np.ndarray, faces: np.ndarray, eye: Eyeball, scale: float
 def smooth_face_labels(faces: np.ndarray, labels: np.ndarray, n_points: int, min_island: int) -> np.ndarray:
     """Face labels with islands (connected faces of one label) under ``min_island`` faces relabelled.
 
-    An island takes the most common label among the faces that share a vertex with it.
+    Faces are connected when they share a vertex. An island takes the most common label among the
+    faces that share a vertex with it (each such face counted once).
     """
     from scipy.sparse.csgraph import connected_components
 
@@ -198,24 +199,27 @@ def smooth_face_labels(faces: np.ndarray, labels: np.ndarray, n_points: int, min
     n_f = len(f)
     if n_f == 0:
         return labels
-    incidence = sparse.csr_matrix((np.ones(3 * n_f), (np.repeat(np.arange(n_f), 3), f.reshape(-1))), (n_f, n_points))
-    adjacency = (incidence @ incidence.T).tocoo()
+    corner_face = np.repeat(np.arange(n_f), 3)
+    incidence = sparse.csr_matrix((np.ones(3 * n_f), (corner_face, f.reshape(-1))), (n_f, n_points))
     out = labels.copy()
     for _ in range(3):
-        same = out[adjacency.row] == out[adjacency.col]
-        graph = sparse.coo_matrix((np.ones(same.sum()), (adjacency.row[same], adjacency.col[same])), (n_f, n_f))
-        _, comp = connected_components(graph, directed=False)
-        sizes = np.bincount(comp)
-        small = sizes[comp] < min_island
-        if not small.any():
-            break
         n_labels = int(out.max()) + 1
-        votes = sparse.csr_matrix((np.ones(len(adjacency.row)), (adjacency.row, out[adjacency.col])), (n_f, n_labels))
-        votes = votes.toarray()
-        votes[np.arange(n_f), out] = 0.0  # a small island looks at the labels around it
-        neighbour = np.argmax(votes, axis=1)
+        # faces of one label sharing a vertex meet at the node (vertex, label): 3F edges, not F²
+        node = n_f + f.reshape(-1) * n_labels + out[corner_face]
+        graph = sparse.coo_matrix((np.ones(3 * n_f), (corner_face, node)), (n_f + n_points * n_labels,) * 2)
+        _, comp = connected_components(graph, directed=False)
+        comp = comp[:n_f]
+        sizes = np.bincount(comp)
+        small = np.nonzero(sizes[comp] < min_island)[0]
+        if small.size == 0:
+            break
+        adjacency = (incidence[small] @ incidence.T).tocoo()  # the small faces' vertex neighbours
+        votes = sparse.csr_matrix(
+            (np.ones(len(adjacency.row)), (adjacency.row, out[adjacency.col])), (len(small), n_labels)
+        ).toarray()
+        votes[np.arange(len(small)), out[small]] = 0.0  # a small island looks at the labels around it
         has = votes.max(axis=1) > 0
-        out = np.where(small & has, neighbour, out)
+        out[small[has]] = np.argmax(votes, axis=1)[has]
     return out
 
 

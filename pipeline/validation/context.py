@@ -96,6 +96,9 @@ class UsdAsset:
         options: run-wide settings.
         references: refused references found before the stage was opened
             (`pipeline.validation.references.RefProblem`).
+        file_checks: answers of checks that depend only on a file's bytes, keyed by the check and
+            the file's identity (path, size, mtime), so every LOD variant and material naming the
+            same texture decodes it once.
     """
 
     path: Path
@@ -106,6 +109,7 @@ class UsdAsset:
     variant: str | None = None
     options: ValidationOptions = field(default_factory=ValidationOptions)
     references: list = field(default_factory=list)
+    file_checks: dict[tuple, str | None] = field(default_factory=dict)
 
     def root(self) -> Usd.Prim | None:
         """The default prim, or None when it is missing or invalid."""

@@ -62,6 +62,22 @@ def _open_packaged(resolved: str, max_side: int, max_pixels: int) -> str | None:
         os.unlink(tmp)
 
 
+def _open_cached(asset: UsdAsset, resolved: str, limits: tuple[int, int]) -> str | None:
+    """`_open_image` (or `_open_packaged`) of ``resolved``, decoded once per file and asset."""
+    packaged = resolved.endswith("]") and "[" in resolved
+    try:
+        st = os.stat(resolved.rsplit("[", 1)[0] if packaged else resolved)
+        key: tuple | None = ("texture", resolved, st.st_size, st.st_mtime_ns, limits)
+    except OSError:
+        key = None  # let the opener say why
+    if key is not None and key in asset.file_checks:
+        return asset.file_checks[key]
+    why = _open_packaged(resolved, *limits) if packaged else _open_image(resolved, *limits)
+    if key is not None:
+        asset.file_checks[key] = why
+    return why
+
+
 def _refused(asset: UsdAsset, attr: Usd.Attribute, authored: str) -> str | None:
     """Why the texture may not be opened (outside the asset's folder, not a regular file), else None."""
     from pipeline.validation.references import check_target
@@ -101,10 +117,7 @@ def check_textures_resolve(asset: UsdAsset, prim: Usd.Prim) -> list[Issue]:
             asset.issue(TEXTURES_RESOLVE, "MissingTexture", prim, f"texture {value.path!r} does not resolve to a file")
         ]
     limits = (asset.options.max_texture_side, asset.options.max_texture_pixels)
-    if resolved.endswith("]") and "[" in resolved:
-        why = _open_packaged(resolved, *limits)
-    else:
-        why = _open_image(resolved, *limits)
+    why = _open_cached(asset, resolved, limits)
     if why is None:
         return []
     if why.startswith("TextureTooLarge: "):
