@@ -150,17 +150,28 @@ def speed_markdown(report: dict[str, Any]) -> str:
         f"{fmt(fit.get('ganhead_fit_s'))}, whole scan {fmt(total)} | goal 60 s | "
         f"{'n/a' if total is None else format(total / 60.0, '.2f')}× |"
     )
-    stages = [k[len("stage_") : -len("_s")] for k in run if k.startswith("stage_") and k.endswith("_s")]
-    head = "| " + " | ".join(stages) + " |"
-    sep = "|" + "---:|" * len(stages)
-    vals = "| " + " | ".join(fmt(run.get(f"stage_{s}_s")) for s in stages) + " |"
+    stages = [
+        k[len("stage_") : -len("_s")]
+        for k in run
+        if k.startswith("stage_") and k.endswith("_s") and not k.endswith("_cpu_s")
+    ]
+    head = "| | " + " | ".join(stages) + " | all |"
+    sep = "|---|" + "---:|" * (len(stages) + 1)
+
+    def total(suffix: str) -> str:
+        values = [run.get(f"stage_{s}{suffix}") for s in stages]
+        return "n/a" if any(v is None for v in values) else format(sum(values), ".2f")
+
+    vals = "| wall | " + " | ".join(fmt(run.get(f"stage_{s}_s")) for s in stages) + f" | {total('_s')} |"
+    cpu_vals = "| CPU | " + " | ".join(fmt(run.get(f"stage_{s}_cpu_s")) for s in stages) + f" | {total('_cpu_s')} |"
     machine = (
         f"{m.get('cores')} cores ({m.get('cpu')}), {m.get('memory_gib')} GiB, Python {m.get('python')}, "
         f"torch {m.get('torch')}; load average {m.get('load_average', 'n/a')} at the start"
     )
     parts = ["Machine: " + machine, "", *rows]
     if stages:
-        parts += ["", "Per-stage means with 1 worker, seconds:", "", head, sep, vals]
+        parts += ["", "Per-stage means with 1 worker, seconds (wall, and CPU of the worker and its children):", ""]
+        parts += [head, sep, vals, cpu_vals]
     return "\n".join(parts) + "\n"
 
 

@@ -79,8 +79,9 @@ def bench_run(
         (the largest worker's peak resident size; the counts run largest first, so the in-process
         run of 1 worker comes last and the pool's figure is its workers'), ``speedup_<k>w``
         relative to the smallest count and ``machine_speedup_<k>w`` (what ``k`` processes of plain
-        Python get here now), ``stage_<name>_s`` (mean over the avatars of the smallest count's
-        run) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
+        Python get here now), ``stage_<name>_s`` and ``stage_<name>_cpu_s`` (mean wall and CPU
+        seconds over the avatars of the smallest count's run; CPU time is what a shared machine
+        does not inflate) and the settings measured (``lod_faces``, ``texture_size``, ``preview``).
     """
     from pipeline.runner.batch import run_batch
     from pipeline.runner.executors import LocalExecutor
@@ -114,6 +115,9 @@ def bench_run(
             for name in result.graph.names:
                 times = [a["stages"][name]["seconds"] for a in result.avatars if a["stages"][name]["ran"]]
                 report[f"stage_{name}_s"] = round(statistics.fmean(times), 3) if times else None
+                cpu_times = [a["stages"][name].get("cpu_seconds") for a in result.avatars if a["stages"][name]["ran"]]
+                cpu_times = [c for c in cpu_times if c is not None]
+                report[f"stage_{name}_cpu_s"] = round(statistics.fmean(cpu_times), 3) if cpu_times else None
     base = min(workers)
     for k in workers:
         if k != base:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import functools
+import resource
 import time
 import traceback
 from dataclasses import dataclass
@@ -20,6 +21,13 @@ from pipeline.runner.publish import CorruptCacheFile, PublishRefused, publish, u
 from pipeline.runner.stage import AVATAR, Artifact, AvatarSpec, Stage, StageContext, StageFailed, StageSettings
 
 CACHE_DIR = ".cache"
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process, every thread, and of its children that finished
+    (``ganhead validate`` checks each file in a forked child)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 @dataclass(frozen=True)
@@ -157,7 +165,8 @@ def run_avatar(job: AvatarJob) -> dict[str, Any]:
     Returns:
         ``id``, ``index``, ``seed``, ``source``, ``scan``, ``status`` (``ok``, ``failed`` or
         ``pending``), ``error`` (one line or None), ``issues`` (validation issue ids),
-        ``stages`` (name → ``key``, ``cached``, ``seconds``, ``ran``), ``artifacts`` (name →
+        ``stages`` (name → ``key``, ``cached``, ``seconds``, ``ran``, and ``cpu_seconds`` when it ran:
+        CPU time of this process and its finished children), ``artifacts`` (name →
         ``hash``, ``path`` relative to OUT, ``meta``), ``published`` (path relative to
         ``OUT/<id>`` → sha256) for a complete avatar, and ``cache_repairs`` (one line each).
     """
@@ -222,7 +231,7 @@ def _run_once(job: AvatarJob, cache: ArtifactCache) -> dict[str, Any]:
                 return result
             work = cache.workspace(stage.name, key)
             ctx = StageContext(spec, work, job.model.hash, resources)
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), _cpu_seconds()
             try:
                 outputs = stage().run({i: artifacts[i] for i in stage.inputs}, settings, ctx)
                 entry = cache.commit(stage, key, facts, work, outputs, time.perf_counter() - start)
@@ -238,6 +247,7 @@ def _run_once(job: AvatarJob, cache: ArtifactCache) -> dict[str, Any]:
                 unpublish(job.out / spec.id, job.delivered)
                 return result
             info["ran"] = True
+            info["cpu_seconds"] = round(_cpu_seconds() - cpu_start, 4)
         info["seconds"] = round(entry.seconds, 4)
         if entry.failure is not None:
             result.update(

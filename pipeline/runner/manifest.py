@@ -65,7 +65,13 @@ def manifest_entry(result: Mapping[str, Any]) -> dict[str, Any]:
         "bytes": files_meta.get("bytes") if complete else None,
         "timings": {name: s["seconds"] for name, s in result.get("stages", {}).items()},
         "stages": {
-            name: {"key": s["key"], "cached": s["cached"], "ran": s["ran"], "seconds": s["seconds"]}
+            name: {
+                "key": s["key"],
+                "cached": s["cached"],
+                "ran": s["ran"],
+                "seconds": s["seconds"],
+                **({"cpu_seconds": s["cpu_seconds"]} if "cpu_seconds" in s else {}),
+            }
             for name, s in result.get("stages", {}).items()
         },
         "artifacts": {name: {"hash": a["hash"], "path": a["path"]} for name, a in arts.items()},

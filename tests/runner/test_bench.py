@@ -16,6 +16,8 @@ def test_bench_run_reports_throughput_and_stage_times():
     assert report["peak_rss_mib_per_worker_1w"] > 50  # python, numpy, pxr and the job itself
     for stage in ("head", "export", "validate", "preview"):
         assert report[f"stage_{stage}_s"] > 0
+    for stage in ("export", "validate"):  # CPU time, validate's forked checkers included
+        assert report[f"stage_{stage}_cpu_s"] > 0
 
 
 def test_speed_table_states_each_figure_with_its_baseline():
@@ -33,7 +35,16 @@ def test_speed_table_states_each_figure_with_its_baseline():
                     "ratio_to_matmul": 0.48,
                 },
             },
-            "run": {"avatars": 4, "avatars_per_min_1w": 3.0, "avatars_per_min_2w": 5.7, "speedup_2w": 1.9},
+            "run": {
+                "avatars": 4,
+                "avatars_per_min_1w": 3.0,
+                "avatars_per_min_2w": 5.7,
+                "speedup_2w": 1.9,
+                "stage_extract_s": 2.5,
+                "stage_extract_cpu_s": 2.25,
+                "stage_bake_s": 1.5,
+                "stage_bake_cpu_s": 1.0,
+            },
             "fit": {"scan_s": 90.0, "steps": "150+150"},
         },
     }
@@ -43,3 +54,5 @@ def test_speed_table_states_each_figure_with_its_baseline():
     assert "| 1.9× |" in table and "1 worker: 3.0" in table
     assert "| 1.50× |" in table  # the fit against its 60 s goal
     assert "surface query: points/s (1 thread) | n/a" in table  # a bench that did not run says so
+    assert "| | extract | bake | all |" in table  # per-stage wall and CPU seconds, and their sum
+    assert "| wall | 2.5 | 1.5 | 4.00 |" in table and "| CPU | 2.25 | 1.0 | 3.25 |" in table
