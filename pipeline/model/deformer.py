@@ -411,7 +411,9 @@ class Deformer(nn.Module):
         logits = occupancy_fn(x_n).reshape(batch, n, n_init)
         return select_max_occupancy(candidates.x_c, candidates.converged, logits)
 
-    def implicit_correction(self, x_root: torch.Tensor, x_d: torch.Tensor, subject: Subject) -> torch.Tensor:
+    def implicit_correction(
+        self, x_root: torch.Tensor, x_d: torch.Tensor, subject: Subject, *, with_jac_inv: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Attach implicit-function gradients to roots of f(x_c) = x_d (value unchanged).
 
         x_c = x* − sg(J⁻¹(x*)) · (f(x*) − sg f(x*) − (x_d − sg x_d)), so ∂x_c/∂φ = −J⁻¹ ∂f/∂φ for
@@ -421,9 +423,10 @@ class Deformer(nn.Module):
             x_root: (B, N, 3) roots (detached).
             x_d: (B, N, 3) the deformed points they solve for.
             subject: the (differentiable) subject.
+            with_jac_inv: also return J⁻¹(x*) (B·N, 3, 3), detached (a warm start for the next search).
 
         Returns:
-            (B, N, 3) canonical-with-β points carrying the gradient.
+            (B, N, 3) canonical-with-β points carrying the gradient (and J⁻¹ when asked for).
         """
         flat, index = _flat(x_root.detach())
         term = self.deshape_net.condition(subject.betas)
@@ -432,7 +435,42 @@ class Deformer(nn.Module):
         x_d_flat = x_d.reshape(-1, 3)
         delta = (y - y.detach()) - (x_d_flat - x_d_flat.detach())
         x_c = flat - torch.bmm(jac_inv, delta[:, :, None])[:, :, 0]
-        return x_c.reshape(x_root.shape)
+        return (x_c.reshape(x_root.shape), jac_inv) if with_jac_inv else x_c.reshape(x_root.shape)
+
+    @torch.no_grad()
+    def refine_roots(
+        self, x_d: torch.Tensor, subject: Subject, x_init: torch.Tensor, jac_inv: torch.Tensor, max_steps: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Broyden from one given guess per point (a root found for nearby parameters), no other candidates.
+
+        Args:
+            x_d: (1, N, 3) deformed points, model frame.
+            subject: target pose and shape (one subject).
+            x_init: (N, 3) canonical-with-β guesses.
+            jac_inv: (N, 3, 3) inverse Jacobians of the forward map at the guesses.
+            max_steps: Broyden steps.
+
+        Returns:
+            (1, N, 3) roots and (1, N) bool converged.
+        """
+        sub = subject.detached()
+        target = x_d.reshape(-1, 3)
+        index = torch.zeros(len(target), dtype=torch.long, device=target.device)
+        term = self.deshape_net.condition(sub.betas)
+
+        def residual(x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
+            return self._map_flat(x, index[ids], sub, term)[0] - target[ids]
+
+        result = broyden(
+            residual,
+            x_init,
+            jac_inv,
+            max_steps=max_steps,
+            cvg_thresh=self.roots.cvg_thresh,
+            dvg_thresh=self.roots.dvg_thresh,
+            eps=self.roots.eps,
+        )
+        return result.x[None], result.converged[None]
 
     def correspondences(
         self,

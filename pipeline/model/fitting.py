@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.errors import UserError
-from pipeline.model.deformer import ModelFrame, Subject
+from pipeline.model.deformer import VAL_PAD, ModelFrame, Subject
 from pipeline.model.ganhead import GANHead, LatentCodes
 
 
@@ -83,6 +83,11 @@ class FitConfig:
         reg: λ of the code regularisation (1e-3, as in training; z_shape's counts twice).
         flame_prior: λ of mean((β − β₀)²) + mean((ψ − ψ₀)²) + mean((θ − θ₀)²).
         broyden_steps: Broyden steps of the geometry phase (None = the preset's stage-1 value).
+        warm_roots: in the geometry phase an occupancy sample drawn again starts Broyden from its
+            root of the previous draw, with that root's exact J⁻¹, as one candidate; only samples
+            seen for the first time, and those whose warm root does not converge, get the full
+            search from every bone-wise guess.
+        warm_steps: Broyden steps from a warm root.
         seed: seed of every sample draw.
     """
 
@@ -99,6 +104,8 @@ class FitConfig:
     reg: float = 1e-3
     flame_prior: float = 0.1
     broyden_steps: int | None = None
+    warm_roots: bool = True
+    warm_steps: int = 10
     seed: int = 0
 
 
@@ -147,6 +154,15 @@ class _Surface:
     colors: torch.Tensor
 
 
+class _RootCache:
+    """Each occupancy sample's last root x_c (canonical-with-β, model frame) and J⁻¹ there."""
+
+    def __init__(self, n: int, device: torch.device) -> None:
+        self.x_c = torch.zeros(n, 3, device=device)
+        self.jac_inv = torch.zeros(n, 3, 3, device=device)
+        self.known = torch.zeros(n, dtype=torch.bool, device=device)
+
+
 class _Fitter:
     def __init__(self, model: GANHead, target: FitTarget, config: FitConfig) -> None:
         self.model = model
@@ -160,6 +176,7 @@ class _Fitter:
         n_surf = self.t.surface_points.shape[0]
         self.eval_surf = torch.from_numpy(self.rng.integers(0, n_surf, size=config.eval_points)).to(dev)
         self.pool = torch.from_numpy(self.rng.integers(0, n_surf, size=config.surface_pool)).to(dev)
+        self.roots = _RootCache(n_occ, dev)
 
     # ------------------------------------------------------------------------------ pieces
     def subject(self, betas: torch.Tensor, expression: torch.Tensor, pose: torch.Tensor) -> Subject:
@@ -183,6 +200,48 @@ class _Fitter:
             correct = ((out.logit > 0).float() == labels) & out.valid
             accuracy = float(correct.sum() / out.valid.sum().clamp_min(1))
         return _masked_mean(bce, out.valid), accuracy
+
+    def occupancy_loss_warm(
+        self, idx: torch.Tensor, z_shape: torch.Tensor, subject: Subject
+    ) -> tuple[torch.Tensor, float]:
+        """`occupancy_loss` with gradients, roots warm-started from each sample's previous draw."""
+        model, deformer, cache = self.model, self.model.deformer, self.roots
+        volume = model.feature_volume(z_shape)
+        x_d = self.t.occ_points[idx][None]
+        n = len(idx)
+        x_c = torch.zeros(1, n, 3, device=self.device)
+        valid = torch.zeros(1, n, dtype=torch.bool, device=self.device)
+        known = cache.known[idx]
+        if bool(known.any()):
+            hit = known.nonzero().squeeze(1)
+            roots, ok = deformer.refine_roots(
+                x_d[:, hit], subject, cache.x_c[idx[hit]], cache.jac_inv[idx[hit]], self.config.warm_steps
+            )
+            x_c[:, hit], valid[:, hit] = roots, ok
+        search = (~valid[0]).nonzero().squeeze(1)
+        if search.numel():
+
+            def logits(x_n: torch.Tensor) -> torch.Tensor:
+                return model.occupancy(x_n, volume.detach()).logit
+
+            candidates = deformer.find_roots(
+                x_d[:, search], subject, max_steps=self.config.broyden_steps, exact_init_jacobian=True
+            )
+            choice = deformer.choose_roots(candidates, subject, logits)
+            x_c[:, search], valid[:, search] = choice.x_c, choice.valid
+        x_grad, jac_inv = deformer.implicit_correction(x_c, x_d, subject, with_jac_inv=True)
+        keep = valid[0]
+        cache.x_c[idx[keep]] = x_c[0, keep]
+        cache.jac_inv[idx[keep]] = jac_inv[keep]
+        cache.known[idx] = keep
+        out = model.occupancy(model.neutral(x_grad, subject.betas), volume)
+        logit = torch.where(valid, out.logit, torch.full_like(out.logit, VAL_PAD))
+        labels = self.t.occ_labels[idx][None]
+        bce = F.binary_cross_entropy_with_logits(logit, labels, reduction="none")
+        with torch.no_grad():
+            correct = ((logit > 0).float() == labels) & valid
+            accuracy = float(correct.sum() / valid.sum().clamp_min(1))
+        return _masked_mean(bce, valid), accuracy
 
     @torch.no_grad()
     def surface(self, idx: torch.Tensor, z_shape: torch.Tensor, subject: Subject) -> _Surface:
@@ -286,7 +345,10 @@ def _fit(
     for step in range(config.steps_geometry):
         idx = torch.cat([fitter.draw(config.near, 0, n_near), fitter.draw(config.uniform, n_near, 2 * n_near)])
         subject = fitter.subject(betas, expression, pose)
-        occ, accuracy = fitter.occupancy_loss(idx, z_shape, subject, grad=True)
+        if config.warm_roots:
+            occ, accuracy = fitter.occupancy_loss_warm(idx, z_shape, subject)
+        else:
+            occ, accuracy = fitter.occupancy_loss(idx, z_shape, subject, grad=True)
         reg = 2 * config.reg * z_shape.pow(2).mean()
         prior = (betas - b0).pow(2).mean() + (expression - e0).pow(2).mean() + (pose - p0).pow(2).mean()
         loss = occ + reg + config.flame_prior * prior

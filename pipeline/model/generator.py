@@ -76,11 +76,35 @@ class FeatureVolumeGenerator(nn.Module):
         h = F.leaky_relu(adain(h, self.const_style(z_shape)), slope)
         for index, conv in enumerate(self.convs):
             h = F.interpolate(h, scale_factor=2.0, mode="trilinear", align_corners=True)
-            h = conv(h)
+            h = _conv3d(conv, h)
             if index < len(self.styles):
                 h = adain(h, self.styles[index](z_shape))
             h = F.leaky_relu(h, slope)
         return h
+
+
+ONEDNN_MIN_ROWS = 20480  # torch's CPU conv3d takes oneDNN only when N·C·D·H exceeds this
+
+
+def _conv3d(conv: nn.Conv3d, h: torch.Tensor) -> torch.Tensor:
+    """``conv(h)``; with gradients on, on CPU, as the same convolution with D and W swapped where
+    that lets PyTorch pick its oneDNN kernel (it picks a reference kernel, about 10× slower forward
+    and backward, when N·C·D·H ≤ `ONEDNN_MIN_ROWS`: a (1, 32, 16, 32, 32) volume, say).
+
+    The swap changes only the order of the sums (float rounding), so inference (no gradients:
+    extraction, sampling) keeps the plain call and its bytes; fitting and training take the fast one.
+    """
+    n, c, d, height, w = h.shape
+    if (
+        not torch.is_grad_enabled()
+        or h.device.type != "cpu"
+        or n * c * d * height > ONEDNN_MIN_ROWS
+        or n * c * w * height <= ONEDNN_MIN_ROWS
+    ):
+        return conv(h)
+    weight = conv.weight.transpose(2, 4)
+    out = F.conv3d(h.transpose(2, 4), weight, conv.bias, conv.stride[::-1], conv.padding[::-1], conv.dilation[::-1])
+    return out.transpose(2, 4)
 
 
 def sample_volume(volume: torch.Tensor, points: torch.Tensor) -> torch.Tensor:

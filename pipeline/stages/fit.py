@@ -230,7 +230,7 @@ class FitStage(Stage):
     """Fit GANHead's codes (and β, θ, ψ) to the avatar's scan, fitting FLAME first when it has no parameters."""
 
     name = "fit"
-    version = 2
+    version = 3
     Settings = FitSettings
     section = "fit"
     inputs = (AVATAR,)

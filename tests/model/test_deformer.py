@@ -150,6 +150,22 @@ def test_exact_initial_jacobian_also_round_trips(device):
     assert (error[roots.converged] < 1e-4).float().mean().item() >= 0.99
 
 
+def test_a_warm_root_under_slightly_changed_parameters_converges_in_a_few_steps(device):
+    """The fit's warm start: roots found for one pose, with J⁻¹ there, refine to the roots of a nearby pose."""
+    deformer = _deformer(device)
+    betas, expression, pose = _random_subject(deformer, 1, seed=8)
+    x_c = _random_points(deformer, 1, 200, seed=9)
+    near = deformer.subject(betas, expression + 0.01, pose + 0.005)
+    with torch.no_grad():
+        x_d = deformer.deform(x_c, near)
+    start = deformer.subject(betas, expression, pose)
+    jac_inv = torch.linalg.inv(deformer.jacobian(x_c, start)[0])
+    roots, converged = deformer.refine_roots(x_d, near, x_c[0], jac_inv, max_steps=5)
+    assert roots.shape == x_c.shape and converged.shape == (1, 200)
+    assert converged.float().mean().item() >= 0.99
+    assert (roots - x_c)[converged].norm(dim=-1).max().item() < 1e-4
+
+
 def test_initial_guesses_are_bone_wise_inverse_skinning(device):
     """Guess i is exact for a point rigidly attached to bone i (one-hot weight)."""
     deformer = _deformer(device)

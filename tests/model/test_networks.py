@@ -260,3 +260,25 @@ def test_deformed_occupancy_in_the_canonical_pose(head, device):
     out.logit.sum().backward()
     assert model.occupancy_net.mlp.layers[0].v.grad.abs().sum() > 0
     assert model.deshape_net.mlp.layers[0].v.grad.abs().sum() > 0
+
+
+def test_generator_convolution_with_gradients_equals_the_plain_one():
+    """With gradients on, a small volume is convolved with D and W swapped (oneDNN): same values and gradients."""
+    from pipeline.model.generator import ONEDNN_MIN_ROWS, _conv3d
+
+    torch.manual_seed(0)
+    conv = torch.nn.Conv3d(32, 16, kernel_size=3, padding=1)
+    h = torch.randn(1, 32, 16, 32, 32, requires_grad=True)
+    assert 32 * 16 * 32 <= ONEDNN_MIN_ROWS < 32 * 32 * 32  # the shape the swap is for
+    weights = torch.randn(1, 16, 16, 32, 32)
+    fast = _conv3d(conv, h)
+    (fast * weights).sum().backward()
+    grad_fast, grad_w_fast = h.grad.clone(), conv.weight.grad.clone()
+    h.grad, conv.weight.grad = None, None
+    plain = conv(h)
+    (plain * weights).sum().backward()
+    torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(h.grad, grad_fast, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(conv.weight.grad, grad_w_fast, rtol=1e-4, atol=1e-2)
+    with torch.no_grad():
+        assert torch.equal(_conv3d(conv, h), conv(h))  # inference keeps the plain call, bit for bit

@@ -46,6 +46,35 @@ def test_fitting_lowers_its_losses(toy_cache, head):
         assert torch.equal(v, before_weights[k]), k
 
 
+def test_warm_roots_search_only_the_samples_seen_for_the_first_time(toy_cache, head, monkeypatch):
+    """With warm roots a sample drawn again is refined from its last root: far fewer full searches, same fit."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        model = GANHead(tiny_preset(), 2, head)
+    target = fit_target_from_arrays(load_prepared(toy_cache / "toy000.npz", FIT_KEYS), model.frame)
+    searched: list[int] = []
+    find_roots = model.deformer.find_roots
+
+    def counting(x_d, *args, **kwargs):
+        searched.append(int(x_d.shape[1]))
+        return find_roots(x_d, *args, **kwargs)
+
+    monkeypatch.setattr(model.deformer, "find_roots", counting)
+    results = {}
+    for warm in (False, True):
+        searched.clear()
+        config = FitConfig(
+            steps_geometry=12, steps_appearance=2, lr_codes=3e-2, near=160, uniform=20, surface=160,
+            surface_pool=640, eval_points=640, warm_roots=warm,
+        )  # fmt: skip
+        results[warm] = (fit_scan(model, target, mean_codes(CodeStatistics.from_model(model)), config), sum(searched))
+    (cold, cold_points), (warm, warm_points) = results[False], results[True]
+    drawn = 12 * (160 + 20)  # occupancy samples drawn in the geometry phase; the evaluations search the same in both
+    assert cold_points - warm_points > 0.3 * drawn
+    assert warm.after["occupancy"] < warm.before["occupancy"]
+    assert abs(warm.after["occupancy"] - cold.after["occupancy"]) < 0.1 * cold.before["occupancy"]
+
+
 def _app() -> typer.Typer:
     from pipeline.cli import sample, train
 
