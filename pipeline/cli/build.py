@@ -22,6 +22,7 @@ from typing import Any
 
 import typer
 
+from pipeline.config import config_help
 from pipeline.errors import UserError
 
 app = typer.Typer(add_completion=False)
@@ -54,17 +55,21 @@ def build(
     config_path: Path | None = typer.Argument(None, help="Config YAML (default: ./config.yaml, else defaults)."),
     source: Path = typer.Option(..., "--from", help="A codes file, or a folder of <id>/<id>_codes.{safetensors,npz}."),
     out: Path = typer.Option(..., "--out", help="Output folder: OUT/<id>/<id>.usdc, .glb, manifest.json."),
-    resolution: int | None = typer.Option(None, "--resolution", help="Final MISE grid resolution (extract)."),
-    lod_faces: str | None = typer.Option(None, "--lod-faces", help="Triangle budget per LOD, e.g. 30000,10000."),
-    texture_sizes: str | None = typer.Option(None, "--texture-sizes", help="Texture size per LOD, e.g. 2048,1024."),
-    texture_format: str | None = typer.Option(None, "--texture-format", help="Baked maps: png8, png16 or exr."),
-    padding: int | None = typer.Option(None, "--padding", help="Chart padding and dilation, pixels."),
+    resolution: int | None = typer.Option(None, "--resolution", help=config_help("extract.resolution")),
+    lod_faces: str | None = typer.Option(
+        None, "--lod-faces", help=config_help("lod.faces") + " Comma-separated, e.g. 30000,10000."
+    ),
+    texture_sizes: str | None = typer.Option(
+        None, "--texture-sizes", help=config_help("bake.texture_sizes") + " Comma-separated, e.g. 2048,1024."
+    ),
+    texture_format: str | None = typer.Option(None, "--texture-format", help=config_help("bake.format")),
+    padding: int | None = typer.Option(None, "--padding", help=config_help("bake.padding")),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help="GANHead checkpoint; default: the embedded one."),
     flame_model: Path | None = typer.Option(
         None, "--flame-model", help="Head model (.pkl or .npz); default: embedded."
     ),
-    glb: bool | None = typer.Option(None, "--glb/--no-glb", help="Also write OUT/<id>/<id>.glb (export.gltf)."),
-    workers: int | None = typer.Option(None, "--workers", help="Parallel workers (executor.workers)."),
+    glb: bool | None = typer.Option(None, "--glb/--no-glb", help=config_help("export.gltf")),
+    workers: int | None = typer.Option(None, "--workers", help=config_help("executor.workers")),
     force: bool = typer.Option(False, "--force", help="Rebuild every stage, ignoring the cache."),
 ) -> None:
     from pipeline.cli.run import DEFAULT_CONFIG, apply_options, run_with_progress

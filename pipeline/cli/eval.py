@@ -25,7 +25,7 @@ from typing import Any
 import typer
 
 from pipeline.cli._common import console
-from pipeline.config import DEFAULT_SAMPLER, DEFAULT_TRUNCATION
+from pipeline.config import config_default, config_help
 from pipeline.errors import UserError, WorkFailed
 
 app = typer.Typer(
@@ -92,13 +92,17 @@ def fit(
     flame_only: bool = typer.Option(False, "--flame-only", help="Only the FLAME column; no checkpoint needed."),
     points: int = typer.Option(100_000, "--points", min=100, help="Metric samples per surface (CI: 10000)."),
     limit: int | None = typer.Option(None, "--limit", min=1, help="Evaluate only the first K scans."),
-    flame_iterations: int = typer.Option(400, "--flame-iterations", min=10, help="Steps of the FLAME-layout fit."),
-    steps: int = typer.Option(150, "--steps", min=0, help="GANHead fit: Adam steps of the geometry phase."),
-    appearance_steps: int = typer.Option(150, "--appearance-steps", min=0, help="GANHead fit: appearance steps."),
-    fit_points: int = typer.Option(20_000, "--fit-points", min=100, help="GANHead fit: prepared samples per set."),
-    fit_batch: int = typer.Option(
-        2000, "--fit-batch", min=16, help="GANHead fit: near-surface and surface points per step (uniform: 1/8)."
+    flame_iterations: int = typer.Option(
+        config_default("fit.flame_iterations"), "--flame-iterations", min=10, help=config_help("fit.flame_iterations")
     ),
+    steps: int = typer.Option(config_default("fit.steps"), "--steps", min=0, help=config_help("fit.steps")),
+    appearance_steps: int = typer.Option(
+        config_default("fit.appearance_steps"), "--appearance-steps", min=0, help=config_help("fit.appearance_steps")
+    ),
+    fit_points: int = typer.Option(
+        config_default("fit.points"), "--fit-points", min=100, help=config_help("fit.points")
+    ),
+    fit_batch: int = typer.Option(config_default("fit.batch"), "--fit-batch", min=16, help=config_help("fit.batch")),
     resolution: int = typer.Option(
         256, "--resolution", min=16, max=512, help="GANHead mesh: the extract stage's final MISE grid per axis."
     ),
@@ -181,9 +185,9 @@ def generate(
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help=CHECKPOINT_HELP),
     seed: int = typer.Option(0, "--seed", min=0, help="Sampling seed."),
     truncation: float = typer.Option(
-        DEFAULT_TRUNCATION, "--truncation", min=0.0, help="Diversity factor on the codes' spread."
+        config_default("source.truncation"), "--truncation", min=0.0, help=config_help("source.truncation")
     ),
-    sampler: str = typer.Option(DEFAULT_SAMPLER, "--sampler", help="mixture or gaussian (as source.sampler)."),
+    sampler: str = typer.Option(config_default("source.sampler"), "--sampler", help=config_help("source.sampler")),
     points: int = typer.Option(100_000, "--points", min=100, help="Metric samples per surface (CI: 10000)."),
     resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="Grid samples per axis of each mesh."),
     jaw_open: float = typer.Option(0.3, "--jaw-open", min=0.01, max=1.0, help="Jaw opening of the mouth check, rad."),
