@@ -9,7 +9,9 @@ For every key of ``config.yaml`` (walked from `pipeline.config.Config` at run ti
   ``shared_field(...)``), or required fields without a default that the runner fills from the
   config: the same definition reached from a second model;
 - ``sig``: function parameters anywhere under ``pipeline/`` and ``exporters/`` with the key's name
-  (or its stage alias) and the same literal default: a default written again below the config.
+  (or its stage alias) and the same literal default: a default written again below the config;
+- ``cli``: ``typer.Option`` calls of ``pipeline/cli/`` whose option has the key's name (``--steps``,
+  ``--fit-points``) and the same literal, non-zero default: a default written again above it.
 
 Run it from the repository root (``PYTHONPATH=$PWD python tools/setting_definitions.py``); it
 prints one row per key and the totals. It only reads: source files through `ast`, the models
@@ -111,12 +113,13 @@ def signature_defaults() -> Counter:
     return found
 
 
-def definition_counts() -> list[tuple[str, int, int, int]]:
-    """(key, defs, refs, sig) per config key, in the config's order (see the module docstring)."""
+def definition_counts() -> list[tuple[str, int, int, int, int]]:
+    """(key, defs, refs, sig, cli) per config key, in the config's order (see the module docstring)."""
     from pipeline.config import Config
     from pipeline.stages import BUILTIN_STAGES
 
     sigs = signature_defaults()
+    clis = cli_defaults()
     rows = []
     for key, owner, name, default in config_keys(Config):
         section = key.split(".")[0]
@@ -138,23 +141,48 @@ def definition_counts() -> list[tuple[str, int, int, int]]:
                         places[(model.__module__ + "." + model.__qualname__, field)] = kind
         kinds = Counter(places.values())
         literal = repr(default.value if hasattr(default, "value") else default)
-        sig = sum(sigs[(n, literal)] for n in names) if default is not None and not isinstance(default, bool) else 0
-        rows.append((key, kinds["def"], kinds["ref"], sig))
+        plain = default is not None and not isinstance(default, bool)
+        sig = sum(sigs[(n, literal)] for n in names) if plain else 0
+        cli = sum(clis[(n, literal)] for n in names) if plain and default not in (0, []) else 0
+        rows.append((key, kinds["def"], kinds["ref"], sig, cli))
     return rows
+
+
+def cli_defaults() -> Counter:
+    """(option name as a config leaf, repr of literal default) → count over the ``typer.Option`` calls of the CLI.
+
+    ``--fit-points`` counts as ``points``: the CLI prefixes a section's name where one command mixes several.
+    """
+    found: Counter = Counter()
+    for path in (ROOT / "pipeline" / "cli").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not (isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "Option" and len(node.args) > 1):
+                continue
+            flags = [a.value for a in node.args[1:] if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+            try:
+                value = ast.literal_eval(node.args[0])
+            except ValueError:
+                continue
+            for flag in flags:
+                name = flag.split("/")[0].lstrip("-").replace("-", "_")
+                for prefix in ("", "fit_"):
+                    if name.startswith(prefix):
+                        found[(name[len(prefix) :], repr(value))] += 1
+    return found
 
 
 def main() -> int:
     sys.path.insert(0, str(ROOT))
     rows = definition_counts()
     width = max(len(r[0]) for r in rows)
-    print(f"{'key':<{width}}  defs  refs  sig")
-    for key, defs, refs, sig in rows:
-        print(f"{key:<{width}}  {defs:>4}  {refs:>4}  {sig:>3}")
-    totals = [sum(r[i] for r in rows) for i in (1, 2, 3)]
+    print(f"{'key':<{width}}  defs  refs  sig  cli")
+    for key, defs, refs, sig, cli in rows:
+        print(f"{key:<{width}}  {defs:>4}  {refs:>4}  {sig:>3}  {cli:>3}")
+    totals = [sum(r[i] for r in rows) for i in (1, 2, 3, 4)]
     multi = sum(1 for r in rows if r[1] > 1)
     print(
-        f"{len(rows)} keys: {totals[0]} definitions, {totals[1]} references, {totals[2]} signature defaults; "
-        f"{multi} keys defined more than once"
+        f"{len(rows)} keys: {totals[0]} definitions, {totals[1]} references, {totals[2]} signature defaults, "
+        f"{totals[3]} CLI option defaults; {multi} keys defined more than once"
     )
     return 0
 

@@ -104,7 +104,7 @@ def fit(
     ),
     fit_batch: int = typer.Option(config_default("fit.batch"), "--fit-batch", min=16, help=config_help("fit.batch")),
     resolution: int = typer.Option(
-        256, "--resolution", min=16, max=512, help="GANHead mesh: the extract stage's final MISE grid per axis."
+        config_default("extract.resolution"), "--resolution", min=16, max=512, help=config_help("extract.resolution")
     ),
     picture_size: int = typer.Option(256, "--picture-size", min=32, max=1024, help="Pixels per picture tile."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the fits' sample draws."),
