@@ -160,3 +160,20 @@ def test_config_reference_is_in_sync_and_lists_every_key(tmp_path):
     assert "| `lod.faces` | list of integer (items ≥ 1, items ≤ 8) | `[30000, 10000, 3000, 800]` |" in on_disk
     out = tmp_path / "config.md"
     assert main(["config", "docs", "--out", str(out)]) == 0 and out.read_text() == on_disk
+
+
+def test_a_shared_field_keeps_its_owners_default_and_checks():
+    """unwrap and head read bake.texture_sizes / lod.faces through shared_field: same default, same refusals."""
+    from pydantic import ValidationError
+
+    from pipeline.stages.bake import BakeSettings
+    from pipeline.stages.lod import LodSettings
+    from pipeline.stages.source import HeadSettings
+    from pipeline.stages.unwrap import UnwrapSettings
+
+    assert UnwrapSettings().texture_sizes == BakeSettings().texture_sizes and UnwrapSettings().padding == 4
+    assert HeadSettings().lod_faces == LodSettings().faces
+    with pytest.raises(ValidationError, match="must be a power of two"):
+        UnwrapSettings(texture_sizes=[100])
+    with pytest.raises(ValidationError, match="must be smaller than"):
+        HeadSettings(lod_faces=[800, 900])

@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 from pydantic import BaseModel, ConfigDict
-from pydantic.fields import FieldInfo
 
 NAME_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 AVATAR = "avatar"  # the root artifact every graph starts from: the avatar's id, index and seed
@@ -77,8 +76,7 @@ def shared_field(settings: type[BaseModel], name: str) -> Any:
     Raises:
         KeyError: ``settings`` has no field ``name``.
     """
-    info: FieldInfo = copy.deepcopy(settings.model_fields[name])
-    return info
+    return copy.deepcopy(settings.model_fields[name])
 
 
 @dataclass(frozen=True)
