@@ -402,6 +402,12 @@ def config_schema(stages: Iterable[type[Stage]] | None = None) -> dict[str, Any]
     )
     builtin = [s for s in stages if s.section is not None] or list(BUILTIN_STAGES.values())
     schema = config_model(builtin, stages_section=typed).model_json_schema()
+    table_schema = schema["$defs"]["StageSettingsTable"]["properties"]
+    for stage in stages:
+        if stage.section is not None or stage.settings_from_config.__func__ is not Stage.settings_from_config.__func__:
+            # a built-in fed by config sections: stages.settings.<name> only overrides fields, none is required
+            ref = table_schema[stage.name]["$ref"].rsplit("/", 1)[-1]
+            schema["$defs"][ref].pop("required", None)
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "ganhead-pipeline config"
     return schema

@@ -177,3 +177,11 @@ def test_a_shared_field_keeps_its_owners_default_and_checks():
         UnwrapSettings(texture_sizes=[100])
     with pytest.raises(ValidationError, match="must be smaller than"):
         HeadSettings(lod_faces=[800, 900])
+
+
+def test_the_schema_checks_stages_settings_of_every_stage():
+    schema = json.loads((ROOT / "schemas" / "config.schema.json").read_text())
+    overrides = {"stages": {"settings": {"sample": {"n_betas": 50}, "extract": {"margin": 1.3}}}}
+    jsonschema.validate(overrides, schema)  # partial overrides of built-ins: no field is required
+    with pytest.raises(jsonschema.ValidationError, match="is not of type 'number'"):
+        jsonschema.validate({"stages": {"settings": {"extract": {"margin": "wide"}}}}, schema)
