@@ -146,8 +146,9 @@ def speed_markdown(report: dict[str, Any]) -> str:
     fit = r.get("fit") or {}
     total = fit.get("scan_s")
     rows.append(
-        f"| scan fit ({fmt(fit.get('steps'))} steps): wall s | FLAME-layout {fmt(fit.get('flame_fit_s'))}, GANHead "
-        f"{fmt(fit.get('ganhead_fit_s'))}, whole scan {fmt(total)} | goal 60 s | "
+        f"| scan fit ({fmt(fit.get('steps'))} steps, {fmt(fit.get('threads'))} thread): wall s | FLAME-layout "
+        f"{fmt(fit.get('flame_fit_s'))}, GANHead {fmt(fit.get('ganhead_fit_s'))}, whole scan {fmt(total)} "
+        f"({fmt(fit.get('scan_cpu_s'))} CPU s) | goal 60 s | "
         f"{'n/a' if total is None else format(total / 60.0, '.2f')}× |"
     )
     stages = [
@@ -155,6 +156,8 @@ def speed_markdown(report: dict[str, Any]) -> str:
         for k in run
         if k.startswith("stage_") and k.endswith("_s") and not k.endswith("_cpu_s")
     ]
+    order = run.get("stage_order") or []  # the graph's run order (a JSON report's keys come sorted)
+    stages.sort(key=lambda name: order.index(name) if name in order else len(order))
     head = "| | " + " | ".join(stages) + " | all |"
     sep = "|---|" + "---:|" * (len(stages) + 1)
 

@@ -2,10 +2,12 @@
 
 One held-out synthetic scan (identity seed 1000, neutral expression, as the README's fit table
 uses) is made in a temporary folder and fitted exactly as ``ganhead eval fit --points 30000``
-does: (a) the FLAME-layout fit, (b) GANHead's eq. 16 fit from the embedded checkpoint, on the
-torch threads this process has. Reported: seconds of each fit and in all, Chamfer ×10² and
-F-scores of both (full avatar and face), and the same-run 2048³ matmul rate as the machine's
-baseline. Numbers are reported, never asserted.
+does: (a) the FLAME-layout fit, (b) GANHead's eq. 16 fit from the embedded checkpoint, on one
+torch thread, as the fit stage of ``ganhead run`` runs it (on 2 shared cores a second thread made
+the same fit slower: 263 s instead of about 200 s wall; `ganhead eval fit --threads 1` does the
+same). Reported: wall and CPU seconds of each fit and in all, Chamfer ×10² and F-scores of both
+(full avatar and face), and the same-run 2048³ matmul rate as the machine's baseline. Numbers
+are reported, never asserted.
 """
 
 from __future__ import annotations
@@ -27,13 +29,13 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
         ``flame_fit_s``, ``ganhead_fit_s``, ``scan_s`` (everything for the scan, metrics included),
         ``full`` / ``face`` metrics per method, ``matmul_2048_gflops`` and the settings.
     """
-    import torch
 
     from pipeline.benchmarks.network import matmul_gflops
     from pipeline.data.synth.dataset import SynthSettings, synth_dataset
     from pipeline.eval.fit_eval import FitEvalSettings, evaluate_fits
     from pipeline.model.checkpoint import load_trained, resolve_checkpoint
     from pipeline.model.head_model import load_head_model
+    from pipeline.stages._artifacts import one_torch_thread
 
     head = load_head_model()
     trained = load_trained(resolve_checkpoint(None), head)
@@ -43,9 +45,10 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
         synth_dataset(scans, SynthSettings(identities=1, expressions=1, seed=identity_seed), head)
         synth_s = time.perf_counter() - t0
         settings = FitEvalSettings(points=points)
-        t0 = time.perf_counter()
-        report = evaluate_fits(scans, Path(tmp) / "report", head, trained, settings)
-        wall = time.perf_counter() - t0
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        with one_torch_thread():
+            report = evaluate_fits(scans, Path(tmp) / "report", head, trained, settings)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     record = report.document["scans"][0]
     fits = record.get("fits", {})
 
@@ -56,11 +59,12 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
 
     return {
         "scan": record["id"],
-        "threads": torch.get_num_threads(),
+        "threads": 1,
         "synth_s": round(synth_s, 2),
         "flame_fit_s": seconds("flame"),
         "ganhead_fit_s": seconds("ganhead"),
         "scan_s": round(wall, 2),
+        "scan_cpu_s": round(cpu, 2),
         "steps": f"{settings.fit.steps_geometry}+{settings.fit.steps_appearance}",
         "full": record["full"],
         "face": record["face"],

@@ -112,6 +112,7 @@ def bench_run(
         report[f"seconds_{k}w"] = round(seconds, 2)
         report[f"avatars_per_min_{k}w"] = round(rates[k], 2)
         if k == min(workers):
+            report["stage_order"] = list(result.graph.names)
             for name in result.graph.names:
                 times = [a["stages"][name]["seconds"] for a in result.avatars if a["stages"][name]["ran"]]
                 report[f"stage_{name}_s"] = round(statistics.fmean(times), 3) if times else None
