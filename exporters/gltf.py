@@ -42,8 +42,9 @@ from exporters.gltf_morphs import (
     target_weights,
 )
 from exporters.mesh_clean import clean_lod, export_parts, open_reason
+from exporters.shape_sets import ShapeSets
 from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M, drop_small_offsets
-from exporters.textures import is_flat_normal_map, texture_file_name, write_texture_once
+from exporters.textures import is_flat_normal_map, texture_file_name, texture_suffix, write_texture_once
 from pipeline import __version__
 from pipeline.asset import (
     AvatarAsset,
@@ -91,6 +92,10 @@ def export_glb(
     embed_textures: bool = False,
     min_offset: float = DEFAULT_MIN_OFFSET_M,
     quantize: bool = False,
+    shape_sets: ShapeSets | None = None,
+    albedo_jpeg_quality: int | None = None,
+    normal_map: bool = True,
+    sparse_morphs: bool = True,
 ) -> Path:
     """Write one LOD of ``asset`` as a glTF 2.0 binary.
 
@@ -108,8 +113,18 @@ def export_glb(
         embed_textures: store the maps inside the glb (self-contained) instead of referencing
             ``textures/<id>_<lod>_<role>.png`` beside it (written there when missing or different).
         min_offset: metres; morph-target offsets shorter than this are left out.
-        quantize: store morph-target displacements as normalised int16 (``KHR_mesh_quantization``,
-            declared in ``extensionsUsed`` and ``extensionsRequired``; 0.03 mm steps, half the bytes).
+        quantize: ``KHR_mesh_quantization`` (declared in ``extensionsUsed`` and ``extensionsRequired``):
+            morph-target displacements as normalised int16 (0.03 mm steps), normals and tangents as
+            normalised int8, UVs and skin weights as normalised uint16 (weights summing exactly to 1),
+            joints as uint8; positions stay float.
+        shape_sets: which blendshape sets each LOD carries (`exporters.shape_sets`); None: all.
+        albedo_jpeg_quality: reference the albedo as ``textures/…_albedo.jpg`` at this JPEG quality
+            (None: PNG); embedded textures are stored as the source files are.
+        normal_map: False leaves the LOD's normal map out (the material says ``flat``: shade with
+            the mesh normals, no TANGENT written).
+        sparse_morphs: False writes every morph target as a dense accessor. Godot 3.2.3's importer
+            reads sparse and quantised morph targets as zero displacement (measured in CI), so a
+            glb for Godot 3 needs ``sparse_morphs=False, quantize=False`` (dense float, the largest).
 
     Returns:
         The written path.
@@ -128,11 +143,15 @@ def export_glb(
     _check_mesh(asset.asset_id, mesh, len(skel.joint_names))
     mesh = clean_lod(mesh)
     sequence = _read_sequence(animation) if animation is not None else None
-    curves = source_weights(mesh.blendshapes, sequence[0], sequence[1]) if sequence is not None else None
-    targets = drop_small_offsets(plan_targets(mesh.blendshapes, blendshape_weights, asset.rig_maps, curves), min_offset)
+    sets = shape_sets or ShapeSets()
+    lod_index = [m.name for m in asset.lods].index(mesh.name)
+    shapes = sets.select(mesh.blendshapes, lod_index)
+    curves = source_weights(shapes, sequence[0], sequence[1]) if sequence is not None else None
+    targets = drop_small_offsets(plan_targets(shapes, blendshape_weights, asset.rig_maps, curves), min_offset)
 
     gb = GlbBuilder(generator=f"ganhead-pipeline {__version__}")
     gb.gltf["asset"]["extras"] = _asset_extras(asset, mesh.name, blendshape_weights, min_offset)
+    gb.gltf["asset"]["extras"]["ganhead"]["blendshapeSets"] = sets.by_lod([m.name for m in asset.lods])[mesh.name]
     joint_nodes = _joint_nodes(gb, skel)
     roots = [joint_nodes[j] for j in range(len(joint_nodes)) if int(skel.parents[j]) < 0]
     ibm = np.linalg.inv(np.asarray(skel.bind_transforms, dtype=np.float64)).astype(np.float32)
@@ -153,16 +172,20 @@ def export_glb(
         part_targets = restrict_to_part(targets, mesh, piece)
         look = part_material_name(piece.part)
         if look not in materials:
-            materials[look] = _material(gb, piece.mesh, asset.asset_id, look, images, texture_dir)
+            materials[look] = _material(
+                gb, piece.mesh, asset.asset_id, look, images, texture_dir, albedo_jpeg_quality, normal_map
+            )
         name = part_prim_name(piece.part)
-        gltf_mesh = _part_mesh(gb, piece.mesh, part_targets, materials[look], name, blendshape_weights, quantize)
+        gltf_mesh = _part_mesh(
+            gb, piece.mesh, part_targets, materials[look], name, blendshape_weights, quantize, sparse_morphs
+        )
         gltf_mesh["extras"] = {**gltf_mesh.get("extras", {}), "part": piece.part}
         reason = open_reason(mesh, piece, (asset.metadata.get("open_parts") or {}).get(piece.part))
         if reason is not None:
             gltf_mesh["extras"]["openReason"] = reason
         node = gb.add("nodes", {"name": name, "mesh": gb.add("meshes", gltf_mesh), "skin": skin})
         mesh_nodes.append((node, part_targets))
-    if quantize and any(t for _, t in mesh_nodes):
+    if quantize:
         gb.gltf["extensionsUsed"] = [QUANTIZATION]
         gb.gltf["extensionsRequired"] = [QUANTIZATION]
     gb.add("scenes", {"name": asset.asset_id, "nodes": [n for n, _ in mesh_nodes] + roots})
@@ -185,6 +208,7 @@ def _part_mesh(
     name: str,
     blendshape_weights: str,
     quantize: bool = False,
+    sparse: bool = True,
 ) -> dict[str, Any]:
     """The glTF mesh of one part: seams split, tangents, skin attributes, sparse morph targets."""
     split = split_seams(mesh.faces, mesh.uv_faces, len(mesh.uvs))
@@ -192,17 +216,32 @@ def _part_mesh(
     positions = np.asarray(mesh.points, dtype=np.float32)[src]
     normals = _normals(mesh)[src]
     uvs = np.asarray(mesh.uvs, dtype=np.float64)[split.uv_index]
-    tangents = vertex_tangents(positions, normals, uvs, split.faces)
+    normal_mapped = material is not None and "normalTexture" in gb.gltf["materials"][material]
+    tangents = vertex_tangents(positions, normals, uvs, split.faces) if normal_mapped else None
     texcoord = np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1).astype(np.float32)
     joints, weights = _skin(mesh, src)
-    attributes = {
-        "POSITION": gb.accessor(positions, target=ARRAY_BUFFER, bounds=True),
-        "NORMAL": gb.accessor(normals, target=ARRAY_BUFFER),
-        "TANGENT": gb.accessor(tangents, target=ARRAY_BUFFER),
-        "TEXCOORD_0": gb.accessor(texcoord, target=ARRAY_BUFFER),
-        "JOINTS_0": gb.accessor(joints, target=ARRAY_BUFFER),
-        "WEIGHTS_0": gb.accessor(weights, target=ARRAY_BUFFER),
-    }
+    if quantize:  # KHR_mesh_quantization: 36 bytes a vertex instead of 72 (positions stay float)
+        q_weights = _unorm16_weights(weights)  # a slot that rounds to 0 points at joint 0, as unused slots do
+        attributes = {
+            "POSITION": gb.accessor(positions, target=ARRAY_BUFFER, bounds=True),
+            "NORMAL": gb.accessor(_snorm8(normals, pad=True), target=ARRAY_BUFFER, normalized=True, components=3),
+            "TANGENT": None
+            if tangents is None
+            else gb.accessor(_snorm8(tangents), target=ARRAY_BUFFER, normalized=True),
+            "TEXCOORD_0": gb.accessor(_unorm16(texcoord), target=ARRAY_BUFFER, normalized=True),
+            "JOINTS_0": gb.accessor(np.where(q_weights > 0, joints, 0).astype(np.uint8), target=ARRAY_BUFFER),
+            "WEIGHTS_0": gb.accessor(q_weights, target=ARRAY_BUFFER, normalized=True),
+        }
+    else:
+        attributes = {
+            "POSITION": gb.accessor(positions, target=ARRAY_BUFFER, bounds=True),
+            "NORMAL": gb.accessor(normals, target=ARRAY_BUFFER),
+            "TANGENT": None if tangents is None else gb.accessor(tangents, target=ARRAY_BUFFER),
+            "TEXCOORD_0": gb.accessor(texcoord, target=ARRAY_BUFFER),
+            "JOINTS_0": gb.accessor(joints, target=ARRAY_BUFFER),
+            "WEIGHTS_0": gb.accessor(weights, target=ARRAY_BUFFER),
+        }
+    attributes = {k: v for k, v in attributes.items() if v is not None}  # TANGENT only under a normal map
     index_dtype = np.uint16 if split.n_vertices <= 0xFFFF else np.uint32
     indices = gb.accessor(split.faces.reshape(-1).astype(index_dtype), target=ELEMENT_ARRAY_BUFFER)
     primitive: dict[str, Any] = {"attributes": attributes, "indices": indices, "mode": 4}
@@ -210,7 +249,9 @@ def _part_mesh(
         primitive["material"] = material
     gltf_mesh: dict[str, Any] = {"name": name, "primitives": [primitive]}
     if targets:
-        primitive["targets"] = [{"POSITION": _target_accessor(gb, t, src, mesh.n_points, quantize)} for t in targets]
+        primitive["targets"] = [
+            {"POSITION": _target_accessor(gb, t, src, mesh.n_points, quantize, sparse)} for t in targets
+        ]
         gltf_mesh["weights"] = [0.0] * len(targets)
         gltf_mesh["extras"] = {
             "targetNames": [t.name for t in targets],
@@ -218,6 +259,26 @@ def _part_mesh(
             "blendshapeWeightMode": blendshape_weights,
         }
     return gltf_mesh
+
+
+def _snorm8(unit: np.ndarray, pad: bool = False) -> np.ndarray:
+    """Unit vectors (N, 3|4) as normalised int8 (``round(v · 127)``); ``pad`` adds a zero 4th byte (4-byte stride)."""
+    q = np.round(np.clip(np.asarray(unit, dtype=np.float64), -1.0, 1.0) * 127.0).astype(np.int8)
+    return np.concatenate([q, np.zeros((len(q), 1), np.int8)], axis=1) if pad else q
+
+
+def _unorm16(values: np.ndarray) -> np.ndarray:
+    """Values in [0, 1] as normalised uint16 (``round(v · 65535)``; 1/65535 steps, 0.03 texels at 2048²)."""
+    return np.round(np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
+
+
+def _unorm16_weights(weights: np.ndarray) -> np.ndarray:
+    """(N, 4) skin weights as normalised uint16 rows that sum to exactly 65535 (rounding given to the largest)."""
+    q = np.round(np.asarray(weights, dtype=np.float64) * 65535.0).astype(np.int64)
+    rows = np.arange(len(q))
+    largest = np.argmax(q, axis=1)
+    q[rows, largest] += 65535 - q.sum(axis=1)
+    return q.astype(np.uint16)
 
 
 def _normals(mesh: LodMesh) -> np.ndarray:
@@ -319,12 +380,13 @@ def _skin(mesh: LodMesh, src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _target_accessor(
-    gb: GlbBuilder, target: MorphTarget, src: np.ndarray, n_points: int, quantize: bool = False
+    gb: GlbBuilder, target: MorphTarget, src: np.ndarray, n_points: int, quantize: bool = False, sparse: bool = True
 ) -> int:
     """POSITION displacement of one target over the glTF vertices: sparse unless dense is smaller.
 
     Quantised targets (``KHR_mesh_quantization``, normalised int16) are always sparse: 2 or 4
-    bytes of index plus 6 of value are less than a dense float's 12.
+    bytes of index plus 6 of value are less than a dense float's 12. ``sparse=False`` writes every
+    target dense (Godot 3 reads neither sparse nor quantised morph targets; see `export_glb`).
     """
     point_indices = np.asarray(target.point_indices, dtype=np.int64)
     dense = np.zeros((n_points, 3), dtype=np.float32)
@@ -337,7 +399,10 @@ def _target_accessor(
         return gb.add("accessors", {"componentType": 5126, "count": count, "type": "VEC3",
                                     "min": [0.0] * 3, "max": [0.0] * 3})  # fmt: skip
     index_bytes = 2 if count <= 0xFFFF else 4
-    if not quantize and len(idx) * (12 + index_bytes) >= 12 * count:  # sparse would not be smaller
+    if not sparse and quantize:
+        values = np.round(np.clip(dense[src].astype(np.float64), -1.0, 1.0) * 32767.0).astype(np.int16)
+        return gb.accessor(values, bounds=True, normalized=True)
+    if not sparse or (not quantize and len(idx) * (12 + index_bytes) >= 12 * count):  # sparse would not be smaller
         return gb.accessor(dense[src], bounds=True)
     return gb.sparse_accessor(count, idx, dense[src[idx]], quantize=quantize)
 
@@ -361,6 +426,8 @@ def _material(
     name: str = MATERIAL_NAME,
     shared: dict[str, int] | None = None,
     texture_dir: Path | None = None,
+    albedo_jpeg_quality: int | None = None,
+    normal_map: bool = True,
 ) -> int | None:
     """A PBR material with the LOD's textures; ``shared`` (role:file → texture) adds each image once.
 
@@ -379,7 +446,7 @@ def _material(
         key = f"{role}:{file}"
         if key not in shared:
             mime = _image_mime(file, role, where)
-            if role == "normal" and is_flat_normal_map(file):
+            if role == "normal" and (not normal_map or is_flat_normal_map(file)):
                 flat_normal = True
                 continue
             image_name = f"{mesh.name}_{role}"
@@ -388,8 +455,12 @@ def _material(
                     "images", {"name": image_name, "mimeType": mime, "bufferView": gb.buffer_view(file.read_bytes())}
                 )
             else:
-                rel = f"textures/{texture_file_name(asset_id, mesh.name, role, file.suffix.lower())}"
-                write_texture_once(file, texture_dir / rel, "sRGB" if role == "albedo" else "raw")
+                suffix = texture_suffix(role, albedo_jpeg_quality)
+                rel = f"textures/{texture_file_name(asset_id, mesh.name, role, suffix)}"
+                write_texture_once(
+                    file, texture_dir / rel, "sRGB" if role == "albedo" else "raw", albedo_jpeg_quality or 90
+                )
+                mime = "image/jpeg" if suffix == ".jpg" else mime
                 image = gb.add("images", {"name": image_name, "mimeType": mime, "uri": rel})
             if "samplers" not in gb.gltf:
                 gb.add(

@@ -8,6 +8,7 @@ chunk and writes the file atomically.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import struct
 from pathlib import Path
@@ -61,6 +62,7 @@ class GlbBuilder:
         }
         self._chunks: list[bytes] = []
         self._length = 0
+        self._index_views: dict[bytes, int] = {}  # sha256 of sparse indices → their buffer view
 
     def _append(self, key: str, item: dict[str, Any]) -> int:
         self.gltf.setdefault(key, []).append(item)
@@ -92,6 +94,7 @@ class GlbBuilder:
         target: int | None = None,
         bounds: bool = False,
         normalized: bool = False,
+        components: int | None = None,
     ) -> int:
         """Store ``array`` (N, *element_shape) in its own buffer view; returns the accessor index.
 
@@ -101,7 +104,9 @@ class GlbBuilder:
                 column-major, as glTF requires.
             target: ``ARRAY_BUFFER`` for vertex attributes, ``ELEMENT_ARRAY_BUFFER`` for indices.
             bounds: write per-component ``min``/``max`` (required for POSITION and animation input).
-            normalized: the accessor's ``normalized`` flag (integer data read as [0, 1]).
+            normalized: the accessor's ``normalized`` flag (integer data read as [0, 1] or [-1, 1]).
+            components: read only the first this many components of each (N, k) row (a VEC3 stored
+                in 4-byte rows, as vertex attributes of 1-byte components must be aligned).
         """
         array = np.ascontiguousarray(array)
         comp = _COMPONENT_TYPES[array.dtype]
@@ -110,6 +115,9 @@ class GlbBuilder:
         stride = None
         if target == ARRAY_BUFFER and element and stored.itemsize * int(np.prod(element)) % 4 == 0:
             stride = stored.itemsize * int(np.prod(element))
+        if components is not None:
+            element = (components,)
+            array = array[:, :components]
         view = self.buffer_view(stored.tobytes(), target=target, byte_stride=stride)
         acc: dict[str, Any] = {
             "bufferView": view,
@@ -136,7 +144,8 @@ class GlbBuilder:
 
         Returns:
             The accessor index. ``min``/``max`` cover the full (zero-filled) accessor, in the
-            stored component type.
+            stored component type. Accessors with the same indices (a split shape's ``_pos`` and
+            ``_neg`` targets) share one indices buffer view.
         """
         indices = np.asarray(indices)
         values = np.ascontiguousarray(values, dtype=np.float32)
@@ -145,7 +154,11 @@ class GlbBuilder:
         else:
             stored = values
         idx_dtype = np.uint16 if count <= 0xFFFF else np.uint32
-        idx_view = self.buffer_view(indices.astype(idx_dtype).tobytes())
+        idx_bytes = indices.astype(idx_dtype).tobytes()
+        key = hashlib.sha256(idx_bytes).digest()
+        if key not in self._index_views:
+            self._index_views[key] = self.buffer_view(idx_bytes)
+        idx_view = self._index_views[key]
         val_view = self.buffer_view(np.ascontiguousarray(stored).tobytes())
         full_min = stored.min(axis=0)
         full_max = stored.max(axis=0)

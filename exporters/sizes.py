@@ -38,11 +38,15 @@ def _prim_bytes(spec: Sdf.PrimSpec) -> int:
 
 
 def usd_lod_bytes(path: Path) -> dict[str, int]:
-    """LOD name → bytes of the array values authored in that variant of the file's default prim."""
+    """LOD name → bytes of the array values authored in that variant of the file's default prim (in the
+    payload layer when the file is an interface layer over one, `exporters.usd.payload`)."""
     layer = Sdf.Layer.OpenAsAnonymous(str(path))
     if layer is None or not layer.defaultPrim:
         return {}
     root = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim))
+    if root is not None and LOD_VARIANT_SET not in root.variantSets and root.payloadList.prependedItems:
+        target = Path(path).parent / root.payloadList.prependedItems[0].assetPath
+        return usd_lod_bytes(target) if target.resolve() != Path(path).resolve() else {}
     if root is None or LOD_VARIANT_SET not in root.variantSets:
         return {}
     return {name: _prim_bytes(v.primSpec) for name, v in root.variantSets[LOD_VARIANT_SET].variants.items()}

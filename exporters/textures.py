@@ -4,7 +4,9 @@ The default deliverable is an 8-bit PNG (what usdz, ARKit and glTF consumers rea
 and EXR are available for plain USD. Pixels are copied as stored (no colour conversion). The file
 says what its pixels are: colour maps carry PNG's sRGB chunk, data maps (normal maps) are written
 as raw data with no sRGB, gAMA or cHRM chunk, so no tool treats them as colour; the material
-declares the same (USD ``sourceColorSpace``).
+declares the same (USD ``sourceColorSpace``). The albedo may be delivered as a baseline JPEG
+(`texture_suffix`; ``export.albedo_jpeg_quality``): a colour photograph-like map that JPEG stores in
+a third of the PNG's bytes; data maps stay lossless PNG.
 """
 
 from __future__ import annotations
@@ -23,6 +25,13 @@ _PNG_FILTER_UP = 32  # libpng's PNG_FILTER_UP
 COLOR_SPACES = ("sRGB", "raw")
 _OIIO_COLOR_SPACE = {"sRGB": "sRGB", "raw": "Raw"}  # "Raw": OpenImageIO writes no colour chunks
 FLAT_TOLERANCE = 1.0 / 255.0  # a normal map whose pixels all lie this close to one value is flat
+JPEG_SUFFIXES = (".jpg", ".jpeg")
+DEFAULT_JPEG_QUALITY = 90
+
+
+def texture_suffix(role: str, albedo_jpeg_quality: int | None = None) -> str:
+    """The delivered file suffix of a map: ``.jpg`` for the albedo when a JPEG quality is given, else ``.png``."""
+    return ".jpg" if role == "albedo" and albedo_jpeg_quality else ".png"
 
 
 def texture_file_name(asset_id: str, lod: str, role: str, suffix: str = ".png") -> str:
@@ -59,14 +68,21 @@ def read_image(path: Path) -> np.ndarray:
     return pixels[..., None] if pixels.ndim == 2 else pixels
 
 
-def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: str = "sRGB") -> Path:
+def write_image(
+    pixels: np.ndarray,
+    dst: Path,
+    bit_depth: int = 8,
+    color_space: str = "sRGB",
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+) -> Path:
     """Write pixels atomically (temporary name in the same folder, then rename).
 
     Args:
         pixels: (H, W, C) float in [0, 1] (clipped for integer files), row 0 at the top.
-        dst: target file; the extension picks the format (``.png``, ``.exr``, ``.tif`` …).
-        bit_depth: 8 or 16 for integer formats; ignored for ``.exr`` (half float).
+        dst: target file; the extension picks the format (``.png``, ``.jpg``, ``.exr``, ``.tif`` …).
+        bit_depth: 8 or 16 for integer formats; ignored for ``.exr`` (half float) and ``.jpg`` (8).
         color_space: ``sRGB`` (colour) or ``raw`` (data such as normal maps: no colour chunks).
+        jpeg_quality: 1..100 for ``.jpg`` (RGB only: an alpha channel is dropped).
 
     Returns:
         ``dst``.
@@ -78,6 +94,10 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: 
     data = np.asarray(pixels, dtype=np.float32)
     if data.ndim == 2:
         data = data[..., None]
+    jpeg = dst.suffix.lower() in JPEG_SUFFIXES
+    if jpeg:
+        bit_depth = 8
+        data = data[..., :3]
     height, width, channels = data.shape
     if dst.suffix.lower() == ".exr":
         fmt, buf = oiio.HALF, data
@@ -97,6 +117,10 @@ def write_image(pixels: np.ndarray, dst: Path, bit_depth: int = 8, color_space: 
             spec.attribute("compression", "zip")
         elif dst.suffix.lower() == ".png":  # the "up" filter alone: 25 % faster than adaptive, files no bigger
             spec.attribute("png:filter", _PNG_FILTER_UP)
+        elif jpeg:
+            if not 1 <= int(jpeg_quality) <= 100:
+                raise UserError(f"{dst}: jpeg_quality: expected 1..100, got {jpeg_quality}")
+            spec.attribute("Compression", f"jpeg:{int(jpeg_quality)}")
         if not out.open(str(tmp), spec) or not out.write_image(buf):
             err = out.geterror()
             out.close()
@@ -152,13 +176,21 @@ def _has_srgb_chunk(path: Path) -> bool:
     return head.startswith(b"\x89PNG") and b"sRGB" in head
 
 
-def write_texture_once(src: Path, dst: Path, color_space: str = "sRGB") -> Path:
-    """`copy_texture` as an 8-bit PNG, unless ``dst`` already holds exactly these pixels in this colour space.
+def write_texture_once(
+    src: Path, dst: Path, color_space: str = "sRGB", jpeg_quality: int = DEFAULT_JPEG_QUALITY
+) -> Path:
+    """`copy_texture` as an 8-bit PNG (or a JPEG for a ``.jpg`` ``dst``), unless ``dst`` already
+    holds exactly these pixels in this colour space.
 
     The USD and glTF exporters both reference ``textures/<id>_<lod>_<role>.png``; whichever runs
-    second finds the file written and keeps it, so a delivery stores each map once.
+    second finds the file written and keeps it, so a delivery stores each map once. A JPEG is
+    encoded again each time (deterministic bytes; JPEG's pixels are not the source's to compare).
     """
     src, dst = Path(src), Path(dst)
+    if dst.suffix.lower() in JPEG_SUFFIXES:
+        if not src.is_file():
+            raise UserError(f"{src}: texture file not found")
+        return write_image(read_image(src), dst, 8, color_space, jpeg_quality)
     if dst.is_file() and dst.suffix.lower() == ".png" and _has_srgb_chunk(dst) == (color_space == "sRGB"):
         if dst.read_bytes() == src.read_bytes():
             return dst

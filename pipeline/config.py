@@ -221,11 +221,33 @@ class UsdExportSettings(_Section):
         "(DCC-safe); "
         "signed: one shape with signed weights.",
     )
+    payload: bool = Field(
+        True,
+        description="<id>.usdc is a light interface layer (kind, assetInfo, extentsHint) whose root carries a payload "
+        "to <id>_payload.usdc, the full asset: a crowd or DCC opens it unloaded without reading any geometry. false: "
+        "one file.",
+    )
     up_axis: Literal["Y", "Z"] = Field(
         "Y",
         description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
         "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
     )
+
+
+class BlendshapeLods(_Section):
+    """How many LODs, finest first, carry each blendshape set (0: none; a LOD without a set still skins)."""
+
+    expression: int = Field(1, ge=0, le=8, description="FLAME expression shapes exp_00..49 (_pos/_neg when split).")
+    pose: int = Field(1, ge=0, le=8, description="FLAME pose correctives pose_00..35 (see export.pose_min_peak_mm).")
+    arkit: int = Field(1, ge=0, le=8, description="The 52 ARKit shapes (jaw and eye rotations baked in).")
+
+
+def _usd_blendshape_lods() -> BlendshapeLods:
+    return BlendshapeLods(expression=1, pose=1, arkit=0)
+
+
+def _gltf_blendshape_lods() -> BlendshapeLods:
+    return BlendshapeLods(expression=0, pose=0, arkit=1)
 
 
 class ExportSettings(_Section):
@@ -246,6 +268,12 @@ class ExportSettings(_Section):
         "half the bytes of the glb's largest part). On by default because Blender 5.0.1's importer reads it "
         "(tested in CI); turn off for loaders without the extension.",
     )
+    gltf_sparse_morphs: bool = Field(
+        True,
+        description="Morph targets as glTF sparse accessors (only the points they move). Godot 3.2.3's importer reads "
+        "sparse and quantised morph targets as zero displacement (measured in CI): for Godot 3 set this and "
+        "gltf_quantize to false (dense float targets, several times the bytes).",
+    )
     blendshape_min_offset_mm: float = Field(
         0.05,
         ge=0.0,
@@ -253,6 +281,37 @@ class ExportSettings(_Section):
         description="Sparse blendshapes: a point is written in a shape only if it moves at least this much (mm) "
         "at weight 1; stated in every file (ganhead:blendshapeMinOffset, asset.extras.ganhead) and checked by "
         "ganhead validate. 0 keeps every non-zero offset.",
+    )
+    usd_blendshapes: BlendshapeLods = Field(
+        default_factory=_usd_blendshape_lods,
+        description="Blendshape sets of the USD asset per LOD. Default: the FLAME rig (expressions and pose "
+        "correctives, what `ganhead animate` drives) on lod0; coarser LODs skin without shapes.",
+    )
+    gltf_blendshapes: BlendshapeLods = Field(
+        default_factory=_gltf_blendshape_lods,
+        description="Morph-target sets of the glbs per LOD. Default: the ARKit-52 shapes (what face capture drives "
+        "in engines) on lod0.",
+    )
+    pose_min_peak_mm: float = Field(
+        1.0,
+        ge=0.0,
+        le=100.0,
+        description="A pose corrective is written only if it moves some point by at least this much (mm) at the "
+        "pose feature's full reach; leaving one out moves no point by more at any pose. 0 keeps every one.",
+    )
+    albedo_jpeg_quality: int | None = Field(
+        85,
+        ge=1,
+        le=100,
+        description="Deliver the albedo maps as baseline JPEG at this quality (a third of the PNG's bytes); null: "
+        "PNG. Normal maps are always lossless PNG.",
+    )
+    normal_map_lods: int = Field(
+        2,
+        ge=0,
+        le=8,
+        description="How many LODs, finest first, get their normal map; coarser ones shade with their mesh normals "
+        "(the material says flat). Default: lod0 and lod1.",
     )
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from exporters.shape_sets import ShapeSets
 from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M
 
 # metadata registers the GanheadAvatarAPI plugin on import, before anything below can open a stage
@@ -28,6 +29,10 @@ def export_usd(
     fmt: str | None = None,
     up_axis: str = "Y",
     min_offset: float = DEFAULT_MIN_OFFSET_M,
+    shape_sets: ShapeSets | None = None,
+    albedo_jpeg_quality: int | None = None,
+    normal_map_lods: int | None = None,
+    payload: bool = False,
 ) -> Path:
     """Write ``asset`` as a USD file with its textures in ``<folder>/textures/``.
 
@@ -44,8 +49,25 @@ def export_usd(
             blendshapes and the skeleton are rotated +90° about X (`exporters.usd.up_axis`).
         min_offset: metres (default 0.05 mm); blendshape offsets shorter than this at file weight 1
             are left out, and the bound is stated as ``ganhead:blendshapeMinOffset``.
+        shape_sets: which blendshape sets each LOD carries (`exporters.shape_sets`); None: every set on every LOD.
+        albedo_jpeg_quality: deliver the albedo maps as JPEG at this quality (1..100); None: PNG.
+        normal_map_lods: only the first this many LODs get their normal map; None: every LOD.
+        payload: write ``path`` as a light interface layer (kind, assetInfo, extentsHint) whose root
+            carries a payload to ``<stem>_payload.<ext>``, the full asset (`exporters.usd.payload`).
 
     Returns:
         the written file.
     """
-    return write_asset(asset, Path(path), blendshape_weights, animation, fmt, up_axis, min_offset)
+    return write_asset(
+        asset,
+        Path(path),
+        blendshape_weights,
+        animation,
+        fmt,
+        up_axis,
+        min_offset,
+        shape_sets,
+        albedo_jpeg_quality,
+        normal_map_lods,
+        payload,
+    )

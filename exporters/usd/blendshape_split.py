@@ -11,7 +11,9 @@ where ``d`` is the source offset per unit coefficient ``c``. The per-shape **sca
 signed source coefficient that weight 1 of the shape stands for (``+s⁺`` and ``−s⁻``; 1 for
 unsplit shapes), so ``c = Σ weight · scale`` over a source's shapes in both modes; the USD
 exporter stores it as ``ganhead:blendshapeScales``. ARKit shapes (weights already in [0, 1])
-stay single. Pose scales are 2 because every entry of R − I lies in [−2, 2]; expression scales
+stay single. Pose scales are exactly the reach of FLAME's pose feature R − I: an off-diagonal
+entry lies in [−1, 1] (scales 1 and 1), a diagonal entry ``cos``-like in [−2, 0], so its ``_pos``
+half could never get a weight and is not written (scale 0 in `split_scales`); expression scales
 cover the given range, the ARKit rig maps' reach and any known animation.
 
 Pure numpy (no pxr), so the glTF exporter can use it too.
@@ -26,12 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.asset import BlendShape, RigMaps
-from pipeline.asset_names import EXPRESSION_NAMES
+from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
 
 WEIGHT_MODES = ("split", "signed")
 SIGNED_GROUPS = ("expression", "pose")
-POSE_SCALE = 2.0
+POSE_SCALE = 1.0  # |R_ij| <= 1 off the diagonal
+POSE_DIAGONAL_SCALE = 2.0  # R_ii - 1 in [-2, 0]
+POSE_DIAGONAL = (0, 4, 8)  # entries of each joint's flattened 3x3 block
 DEFAULT_EXPRESSION_SCALE = 3.0
+_UNREACHED = 1e-9  # a weight this small is float round-off, not reach
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,8 @@ def split_scales(
         expression_scale: the least scale of an expression shape (|ψ| it covers by default).
 
     Returns:
-        source name → (s⁺, s⁻), both > 0.
+        source name → (s⁺, s⁻), both ≥ 0; 0 marks a half that no weight in range can reach (the
+        ``_pos`` half of a diagonal pose entry), which `export_shapes` leaves out.
     """
     reach_pos = np.zeros(len(EXPRESSION_NAMES))
     reach_neg = np.zeros(len(EXPRESSION_NAMES))
@@ -90,7 +96,8 @@ def split_scales(
         if shape.group not in SIGNED_GROUPS:
             continue
         if shape.group == "pose":
-            pos = neg = POSE_SCALE
+            diagonal = shape.name in POSE_NAMES and POSE_NAMES.index(shape.name) % 9 in POSE_DIAGONAL
+            pos, neg = (0.0, POSE_DIAGONAL_SCALE) if diagonal else (POSE_SCALE, POSE_SCALE)
         else:
             pos = neg = float(expression_scale)
             if shape.name in EXPRESSION_NAMES:
@@ -99,7 +106,9 @@ def split_scales(
         if animation_weights is not None and shape.name in animation_weights:
             w = np.asarray(animation_weights[shape.name], dtype=np.float64)
             if w.size:
-                pos, neg = max(pos, float(w.max())), max(neg, float(-w.min()))
+                top = float(w.max())
+                pos = max(pos, top) if top > _UNREACHED else pos  # cos θ − 1 may round to +1e-16
+                neg = max(neg, float(-w.min()))
         scales[shape.name] = (_nice_ceiling(pos), _nice_ceiling(neg))
     return scales
 
@@ -129,10 +138,11 @@ def export_shapes(
         if scales is None or shape.name not in scales:
             raise ValueError(f"split mode needs a scale for blendshape {shape.name!r}")
         pos, neg = scales[shape.name]
-        scaled_pos = (offsets.astype(np.float64) * pos + 0.0).astype(np.float32)  # + 0.0: no "-0" in files
-        scaled_neg = (offsets.astype(np.float64) * -neg + 0.0).astype(np.float32)
-        out.append(ExportShape(f"{shape.name}_pos", shape.name, float(pos), scaled_pos, indices))
-        out.append(ExportShape(f"{shape.name}_neg", shape.name, -float(neg), scaled_neg, indices))
+        for suffix, scale in (("_pos", pos), ("_neg", -neg)):
+            if scale == 0:
+                continue  # a half no weight in range reaches
+            scaled = (offsets.astype(np.float64) * scale + 0.0).astype(np.float32)  # + 0.0: no "-0" in files
+            out.append(ExportShape(f"{shape.name}{suffix}", shape.name, float(scale), scaled, indices))
     return out
 
 

@@ -1,7 +1,8 @@
 """``OUT/crowd.usda``: every delivered avatar of a run in one scene, as payloads on a grid.
 
 One prim per placement under ``/Crowd`` (an ``assembly``): it carries the avatar's file as a
-**payload** (so a DCC can open the crowd unloaded and load avatars on demand), is
+**payload** (so a DCC can open the crowd unloaded and load avatars on demand) and, when known, the
+avatar's box as ``extentsHint`` (GeomModelAPI), so an unloaded crowd still draws its bounds, is
 ``instanceable`` (avatars are never edited through the crowd, so a renderer may share their
 prototypes), and selects one variant of the asset's ``LOD`` variant set. The placement's
 transform is a single ``xformOp:translate`` on that prim, on the ground plane of the avatars'
@@ -35,12 +36,14 @@ class Placement:
         asset: the avatar's USD file, relative to the crowd file's folder (posix).
         lod: the ``LOD`` variant to select (``lod0`` …).
         position: (x, y, z) of the avatar's origin in metres, in the crowd's frame.
+        extent: ((min x, y, z), (max x, y, z)) of the avatar's lod0 box in its own frame, metres; or None.
     """
 
     name: str
     asset: str
     lod: str
     position: tuple[float, float, float]
+    extent: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
 
 def crowd_text(
@@ -90,6 +93,10 @@ def crowd_text(
         prim.variantSelections[LOD_VARIANT_SET] = place.lod  # the variant set itself comes from the payload
         if instanceable:
             prim.instanceable = True
+        if place.extent is not None:  # bounds while the payload is unloaded
+            prim.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["GeomModelAPI"]))
+            hint = Sdf.AttributeSpec(prim, "extentsHint", Sdf.ValueTypeNames.Float3Array, Sdf.VariabilityUniform)
+            hint.default = Vt.Vec3fArray([Gf.Vec3f(*map(float, corner)) for corner in place.extent])
         translate = Sdf.AttributeSpec(prim, "xformOp:translate", Sdf.ValueTypeNames.Double3)
         translate.default = Gf.Vec3d(*(float(c) + 0.0 for c in place.position))
         order = Sdf.AttributeSpec(prim, "xformOpOrder", Sdf.ValueTypeNames.TokenArray, Sdf.VariabilityUniform)

@@ -12,7 +12,8 @@ from pxr import Gf, Sdf, Usd, UsdShade
 NORMAL_SCALE = Gf.Vec4f(2.0, 2.0, 2.0, 1.0)
 NORMAL_BIAS = Gf.Vec4f(-1.0, -1.0, -1.0, 0.0)
 WRAP = "clamp"
-NORMAL_MAP_ATTR = "ganhead:normalMap"  # on the Material: "texture", or "flat" when a constant map was left out
+# on the Material: "texture", or "flat" when the map was left out (constant, or past export.normal_map_lods)
+NORMAL_MAP_ATTR = "ganhead:normalMap"
 
 
 def _texture(

@@ -34,13 +34,15 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Vt
 
 from exporters.mesh_clean import clean_lod, export_parts, open_reason
+from exporters.shape_sets import ShapeSets
 from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M, drop_small_offsets
-from exporters.textures import is_flat_normal_map, texture_file_name, write_texture_once
+from exporters.textures import is_flat_normal_map, texture_file_name, texture_suffix, write_texture_once
 from exporters.usd import anim as usd_anim
 from exporters.usd import metadata
 from exporters.usd.blendshape_split import WEIGHT_MODES, ExportShape, export_shapes, split_scales
 from exporters.usd.lod_variants import author_lod_variants
 from exporters.usd.material import bind_material, define_skin_material
+from exporters.usd.payload import payload_name, write_interface
 from exporters.usd.skel import bind_skin, define_blendshapes, define_mesh, define_skeleton
 from exporters.usd.up_axis import UP_AXES, orient
 from pipeline.animation.sequence import FlameSequence
@@ -154,15 +156,19 @@ def check_asset(asset: AvatarAsset) -> None:
         _check_lod(asset.asset_id, i, lod, n_joints)
 
 
-def _write_textures(asset_id: str, lod: LodMesh, folder: Path) -> dict[str, str]:
+def _write_textures(
+    asset_id: str, lod: LodMesh, folder: Path, albedo_jpeg_quality: int | None = None, normal_map: bool = True
+) -> dict[str, str]:
     """Copy the LOD's maps into ``folder/textures``; role → ``./textures/…`` (a flat normal map is left out)."""
     rel: dict[str, str] = {}
     for role in TEXTURE_ROLES:
         src = lod.textures.get(role)
-        if src is None or (role == "normal" and is_flat_normal_map(Path(src))):
+        if src is None or (role == "normal" and (not normal_map or is_flat_normal_map(Path(src)))):
             continue
-        name = texture_file_name(asset_id, lod.name, role)
-        write_texture_once(Path(src), folder / "textures" / name, "sRGB" if role == "albedo" else "raw")
+        name = texture_file_name(asset_id, lod.name, role, texture_suffix(role, albedo_jpeg_quality))
+        write_texture_once(
+            Path(src), folder / "textures" / name, "sRGB" if role == "albedo" else "raw", albedo_jpeg_quality or 90
+        )
         rel[role] = f"./textures/{name}"
     return rel
 
@@ -175,6 +181,9 @@ def build_stage(
     file_name: str | None = None,
     up_axis: str = "Y",
     min_offset: float = DEFAULT_MIN_OFFSET_M,
+    shape_sets: ShapeSets | None = None,
+    albedo_jpeg_quality: int | None = None,
+    normal_map_lods: int | None = None,
 ) -> Usd.Stage:
     """Author the whole asset into an in-memory stage; textures go to ``layer_dir/textures``.
 
@@ -186,6 +195,10 @@ def build_stage(
         file_name: the delivered file's name, for ``assetInfo.identifier`` (default ``<AssetId>.usd``).
         up_axis: ``Y`` (the asset frame) or ``Z`` (rotated +90° about X; Omniverse, Isaac Sim).
         min_offset: metres; blendshape offsets shorter than this (at file weight 1) are not written.
+        shape_sets: which blendshape sets each LOD carries (`exporters.shape_sets`); None: all.
+        albedo_jpeg_quality: deliver the albedo as ``…_albedo.jpg`` at this JPEG quality; None: PNG.
+        normal_map_lods: only the first this many LODs get their normal map (the others shade with
+            their mesh normals; ``ganhead:normalMap = flat``); None: every LOD.
 
     Returns:
         the stage (not yet saved).
@@ -223,13 +236,17 @@ def build_stage(
 
     anim_weights = usd_anim.source_weights(animation) if animation is not None else None
     written: dict[str, list[ExportShape]] = {}
-    for lod in asset.lods:
-        scales = split_scales(lod.blendshapes, asset.rig_maps, anim_weights) if blendshape_weights == "split" else None
-        written[lod.name] = drop_small_offsets(export_shapes(lod.blendshapes, blendshape_weights, scales), min_offset)
+    sets = shape_sets or ShapeSets()
+    for i, lod in enumerate(asset.lods):
+        shapes = sets.select(lod.blendshapes, i)
+        scales = split_scales(shapes, asset.rig_maps, anim_weights) if blendshape_weights == "split" else None
+        written[lod.name] = drop_small_offsets(export_shapes(shapes, blendshape_weights, scales), min_offset)
 
     def author(index: int, name: str) -> None:
         lod = asset.lods[index]
-        textures = _write_textures(asset.asset_id, lod, layer_dir)
+        textures = _write_textures(
+            asset.asset_id, lod, layer_dir, albedo_jpeg_quality, normal_map_lods is None or index < normal_map_lods
+        )
         geom = root_path.AppendChild("Geom")
         looks = root_path.AppendChild("Looks")
         stage.DefinePrim(geom, "Scope")
@@ -303,18 +320,53 @@ def write_asset(
     fmt: str | None = None,
     up_axis: str = "Y",
     min_offset: float = DEFAULT_MIN_OFFSET_M,
+    shape_sets: ShapeSets | None = None,
+    albedo_jpeg_quality: int | None = None,
+    normal_map_lods: int | None = None,
+    payload: bool = False,
 ) -> Path:
-    """Write the asset file (and its ``textures/``); see `exporters.usd.export_usd`."""
+    """Write the asset file (and its ``textures/``; with ``payload`` also ``<stem>_payload.<ext>`` under an
+    interface layer, `exporters.usd.payload`); see `exporters.usd.export_usd`."""
     path = Path(path)
     fmt = resolve_format(path, fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt != "usdz":
-        stage = build_stage(asset, path.parent, blendshape_weights, animation, path.name, up_axis, min_offset)
-        return save_stage(stage, path, fmt)
+        stage = build_stage(
+            asset,
+            path.parent,
+            blendshape_weights,
+            animation,
+            path.name,
+            up_axis,
+            min_offset,
+            shape_sets,
+            albedo_jpeg_quality,
+            normal_map_lods,
+        )
+        if not payload:
+            return save_stage(stage, path, fmt)
+        save_stage(stage, path.parent / payload_name(path), fmt)
+        return write_interface(stage, path, payload_name(path), fmt)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
     try:
-        stage = build_stage(asset, staging, blendshape_weights, animation, path.name, up_axis, min_offset)
-        inner = save_stage(stage, staging / f"{path.stem}.usdc", "usdc")
+        stage = build_stage(
+            asset,
+            staging,
+            blendshape_weights,
+            animation,
+            path.name,
+            up_axis,
+            min_offset,
+            shape_sets,
+            albedo_jpeg_quality,
+            normal_map_lods,
+        )
+        inner = staging / f"{path.stem}.usdc"
+        if payload:
+            save_stage(stage, staging / payload_name(inner), "usdc")
+            write_interface(stage, inner, payload_name(inner), "usdc")
+        else:
+            save_stage(stage, inner, "usdc")
         with atomic_path(path, suffix=".usdz") as tmp:
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(inner)), str(tmp)):
                 raise OSError(f"{path}: usdz packaging failed")

@@ -53,7 +53,10 @@ def crowd_placements(entries: Sequence[Mapping[str, Any]]) -> tuple[list[Placeme
         d = back * row * cell_d
         position = (round(x, 5), 0.0, round(d, 5)) if up == "Y" else (round(x, 5), round(d, 5), 0.0)
         lods = entry["params"].get("lods") or ["lod0"]
-        placements.append(Placement(entry["id"], "./" + entry["files"]["usd"], lods[min(row, len(lods) - 1)], position))
+        box = entry["params"]["extent"]
+        extent = (tuple(map(float, box["min"])), tuple(map(float, box["max"])))
+        lod = lods[min(row, len(lods) - 1)]
+        placements.append(Placement(entry["id"], "./" + entry["files"]["usd"], lod, position, extent))
     return placements, up, mpu
 
 

@@ -38,7 +38,7 @@ def manifest_entry(result: Mapping[str, Any]) -> dict[str, Any]:
     complete = result["status"] == "ok"
     files: dict[str, Any] = {}
     if complete:
-        for role in ("usd", "glb"):
+        for role in ("usd", "usd_payload", "glb"):
             if files_meta.get(role):
                 files[role] = f"{aid}/{files_meta[role]}"
         if files_meta.get("glb_lods"):

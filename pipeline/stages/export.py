@@ -33,16 +33,29 @@ class ExportSettings(StageSettings):
     )
     gltf: bool = config_field("export.gltf")
     up_axis: Literal["Y", "Z"] = config_field("export.usd.up_axis")
+    usd_payload: bool = config_field("export.usd.payload")
     gltf_embed_textures: bool = config_field("export.gltf_embed_textures")
     gltf_quantize: bool = config_field("export.gltf_quantize")
+    gltf_sparse_morphs: bool = config_field("export.gltf_sparse_morphs")
     blendshape_min_offset_mm: float = config_field("export.blendshape_min_offset_mm")
+    usd_blendshapes: dict[str, int] = Field(
+        default_factory=lambda: {"expression": 1, "pose": 1, "arkit": 0},
+        description="LODs carrying each blendshape set in the USD asset (export.usd_blendshapes).",
+    )
+    gltf_blendshapes: dict[str, int] = Field(
+        default_factory=lambda: {"expression": 0, "pose": 0, "arkit": 1},
+        description="LODs carrying each morph-target set in the glbs (export.gltf_blendshapes).",
+    )
+    pose_min_peak_mm: float = config_field("export.pose_min_peak_mm")
+    albedo_jpeg_quality: int | None = config_field("export.albedo_jpeg_quality")
+    normal_map_lods: int = config_field("export.normal_map_lods")
 
 
 class ExportStage(Stage):
     """Write the asset as USD (UsdSkel, LOD variants, textures) and glTF binary."""
 
     name = "export"
-    version = 3
+    version = 4
     Settings = ExportSettings
     inputs = ("asset",)
     outputs = ("files",)
@@ -56,29 +69,43 @@ class ExportStage(Stage):
             blendshape_weights=usd.blendshape_weights,
             gltf=config.export.gltf,
             up_axis=usd.up_axis,
+            usd_payload=usd.payload,
             gltf_embed_textures=config.export.gltf_embed_textures,
             gltf_quantize=config.export.gltf_quantize,
+            gltf_sparse_morphs=config.export.gltf_sparse_morphs,
             blendshape_min_offset_mm=config.export.blendshape_min_offset_mm,
+            usd_blendshapes=config.export.usd_blendshapes.model_dump(),
+            gltf_blendshapes=config.export.gltf_blendshapes.model_dump(),
+            pose_min_peak_mm=config.export.pose_min_peak_mm,
+            albedo_jpeg_quality=config.export.albedo_jpeg_quality,
+            normal_map_lods=config.export.normal_map_lods,
         )
 
     def run(self, inputs: Mapping[str, Artifact], settings: ExportSettings, ctx: StageContext) -> dict[str, dict]:
         from PIL import Image
 
         from exporters.gltf import export_glb
+        from exporters.shape_sets import ShapeSets
         from exporters.sizes import delivery_bytes, usd_lod_bytes
         from exporters.usd import export_usd
+        from exporters.usd.payload import payload_name
         from pipeline.runner.asset_io import load_asset
 
         asset = load_asset(inputs["asset"].path)
         folder = ctx.output_dir("files")
         aid = ctx.avatar.id
         min_offset = settings.blendshape_min_offset_mm * 1e-3
+        peak = settings.pose_min_peak_mm * 1e-3
         usd = export_usd(
             asset,
             folder / f"{aid}.{settings.usd_format}",
             blendshape_weights=settings.blendshape_weights,
             up_axis=settings.up_axis,
             min_offset=min_offset,
+            shape_sets=ShapeSets(settings.usd_blendshapes, peak),
+            albedo_jpeg_quality=settings.albedo_jpeg_quality,
+            normal_map_lods=settings.normal_map_lods,
+            payload=settings.usd_payload and settings.usd_format != "usdz",
         )
         glbs: dict[str, str] = {}
         if settings.gltf:
@@ -91,9 +118,14 @@ class ExportStage(Stage):
                     embed_textures=settings.gltf_embed_textures,
                     min_offset=min_offset,
                     quantize=settings.gltf_quantize,
+                    shape_sets=ShapeSets(settings.gltf_blendshapes, peak),
+                    albedo_jpeg_quality=settings.albedo_jpeg_quality,
+                    normal_map=i < settings.normal_map_lods,
+                    sparse_morphs=settings.gltf_sparse_morphs,
                 )
                 glbs[lod.name] = glb.relative_to(folder).as_posix()
         usd_bytes = usd_lod_bytes(usd) if settings.usd_format != "usdz" else {}
+        payload_file = payload_name(usd)
         lods = []
         for lod in asset.lods:
             albedo = lod.textures.get("albedo")
@@ -119,6 +151,7 @@ class ExportStage(Stage):
         return {
             "files": {
                 "usd": usd.relative_to(folder).as_posix(),
+                "usd_payload": payload_file if (folder / payload_file).is_file() else None,
                 "glb": glbs.get(asset.lods[0].name),
                 "glb_lods": list(glbs.values()),
                 "lods": lods,

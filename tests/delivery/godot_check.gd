@@ -1,6 +1,8 @@
 # Load an imported glb (res://avatar.glb) and print what Godot made of it as one JSON line after
 # GODOT_IMPORT_REPORT: its skeletons (bone names, parents), and per mesh instance the blend-shape
-# count, whether a skin binds it, and each surface material's albedo and normal textures.
+# count, whether a skin binds it, and each surface material's albedo and normal textures; and, for
+# the blend shape named in res://morph_check.txt ("MESH INDEX"), the base and shaped vertex
+# positions of surface 0 as Godot decoded them (the test compares them with the glb's own data).
 # Run: godot3 --path PROJECT -s godot_check.gd (after an editor import of the project).
 extends SceneTree
 
@@ -39,5 +41,32 @@ func _init():
 				meshes.append({"name": n.name, "blend_shapes": n.mesh.get_blend_shape_count(), "surfaces": n.mesh.get_surface_count(), "skinned": n.get_node_or_null(n.skeleton) is Skeleton, "materials": mats})
 		out["skeletons"] = skeletons
 		out["meshes"] = meshes
+		var f = File.new()
+		if f.file_exists("res://morph_check.txt") and f.open("res://morph_check.txt", File.READ) == OK:
+			var want = f.get_as_text().strip_edges().split(" ")
+			f.close()
+			out["morph"] = _morph(root, want[0], int(want[1]))
 	print("GODOT_IMPORT_REPORT " + to_json(out))
 	quit()
+
+func _flat(points):
+	var xs = []
+	for p in points:
+		xs.append(p.x)
+		xs.append(p.y)
+		xs.append(p.z)
+	return xs
+
+func _morph(root, mesh_name, index):
+	var stack = [root]
+	while stack.size() > 0:
+		var n = stack.pop_back()
+		for c in n.get_children():
+			stack.append(c)
+		if n is MeshInstance and n.mesh != null and n.name == mesh_name:
+			var base = n.mesh.surface_get_arrays(0)[Mesh.ARRAY_VERTEX]
+			var shapes = n.mesh.surface_get_blend_shape_arrays(0)
+			if index >= shapes.size():
+				return {"error": "blend shape %d of %d" % [index, shapes.size()]}
+			return {"mode": n.mesh.blend_shape_mode, "name": n.mesh.get_blend_shape_name(index), "base": _flat(base), "shape": _flat(shapes[index][Mesh.ARRAY_VERTEX])}
+	return {"error": "no mesh " + mesh_name}

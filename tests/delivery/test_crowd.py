@@ -96,6 +96,41 @@ def test_run_writes_a_crowd_of_payloads_that_composes_at_the_chosen_lods(deliver
     assert translations[1][0] - translations[0][0] >= max(widths)
 
 
+def test_an_unloaded_crowd_opens_no_avatar_file_and_still_has_every_box(delivered_run: Path, tmp_path: Path):
+    """Opened with payloads unloaded, the crowd reads its own layer only (no avatar's interface, no geometry),
+    and every placement still has the avatar's lod0 box as extentsHint; an avatar's own file opened unloaded
+    reads its small interface layer, not the payload that holds the geometry."""
+    out = tmp_path / "out"  # a fresh copy: no layer of it is open in this process yet
+    shutil.copytree(delivered_run, out, ignore=shutil.ignore_patterns(".cache"))
+    m = manifest(out)
+    stage = Usd.Stage.Open(str(out / "crowd.usda"), Usd.Stage.LoadNone)
+    assert {Path(layer.realPath).name for layer in stage.GetUsedLayers() if not layer.anonymous} == {"crowd.usda"}
+    for a in m["avatars"]:
+        assert Sdf.Layer.Find(str(out / a["files"]["usd"])) is None
+        assert Sdf.Layer.Find(str(out / a["files"]["usd_payload"])) is None
+        prim = stage.GetPrimAtPath(f"/Crowd/{a['id']}")
+        assert not any(p.IsA(UsdGeom.Mesh) for p in Usd.PrimRange(prim, Usd.TraverseInstanceProxies()))
+        hint = np.asarray(UsdGeom.ModelAPI(prim).GetExtentsHintAttr().Get(), np.float64)
+        np.testing.assert_allclose(hint, [a["params"]["extent"]["min"], a["params"]["extent"]["max"]], atol=1e-6)
+
+    first = m["avatars"][0]
+    interface, payload = out / first["files"]["usd"], out / first["files"]["usd_payload"]
+    assert interface.stat().st_size < 2048 < 100 * interface.stat().st_size < payload.stat().st_size
+    avatar = Usd.Stage.Open(str(interface), Usd.Stage.LoadNone)
+    assert {Path(layer.realPath).name for layer in avatar.GetUsedLayers() if not layer.anonymous} == {interface.name}
+    root = avatar.GetDefaultPrim()
+    assert root.HasPayload() and Usd.ModelAPI(root).GetKind() == "component" and not root.GetChildren()
+    hint = np.asarray(UsdGeom.ModelAPI(root).GetExtentsHintAttr().Get(), np.float64)
+    full = Usd.Stage.Open(str(payload), Usd.Stage.LoadNone)  # the asset itself: its own lod0 box
+    own = full.GetDefaultPrim().GetAttribute("extentsHint").Get()
+    np.testing.assert_array_equal(hint, np.asarray(own, np.float64))
+    assert hint.shape == (2, 3) and np.all(hint[1] > hint[0])
+    avatar.Load()
+    assert payload.name in {Path(layer.realPath).name for layer in avatar.GetUsedLayers()}
+    faces = sum(len(UsdGeom.Mesh(p).GetFaceVertexCountsAttr().Get()) for p in avatar.Traverse() if p.IsA(UsdGeom.Mesh))
+    assert faces == first["lods"][0]["faces"]
+
+
 def test_crowd_passes_openusd_validators_and_fails_on_a_missing_payload(delivered_run: Path, tmp_path: Path):
     report = validate_paths([delivered_run / "crowd.usda"])
     assert report.passed, [i.identifier for i in report.issues]
@@ -151,7 +186,11 @@ def test_crowd_opens_in_blender_with_every_avatar_in_place(delivered_run: Path):
         lod = stage.GetPrimAtPath(f"/Crowd/{a['id']}").GetVariantSets().GetVariantSelection("LOD")
         assert sum(mesh["faces"] for mesh in got["meshes"]) == next(x["faces"] for x in a["lods"] if x["name"] == lod)
         assert all(mesh["armature"] for mesh in got["meshes"])  # skinned, not frozen
-        assert max(mesh["shape_keys"] for mesh in got["meshes"]) > 100  # the skin's blendshapes came along
+        keys = max(mesh["shape_keys"] for mesh in got["meshes"])
+        if lod == "lod0":
+            assert keys > 100  # the skin's blendshapes came along (the FLAME rig: export.usd_blendshapes)
+        else:
+            assert keys == 0  # coarser LODs skin without shapes by default
 
 
 @pytest.mark.parametrize("bad_name", ["1abc", "a b", "avatar_00000"])

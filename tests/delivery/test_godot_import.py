@@ -16,6 +16,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS
@@ -34,8 +35,9 @@ def tool(name: str) -> str:
     return str(found)
 
 
-def godot_import(glb: Path, project: Path) -> dict:
-    """Import ``glb`` into a fresh Godot project in the editor, then report the imported scene."""
+def godot_import(glb: Path, project: Path, morph: tuple[str, int] | None = None) -> dict:
+    """Import ``glb`` into a fresh Godot project in the editor, then report the imported scene
+    (and, with ``morph`` = (mesh name, target index), that blend shape's decoded vertices)."""
     godot, xvfb = tool("godot3"), tool("xvfb-run")
     project.mkdir(parents=True)
     (project / "project.godot").write_text(PROJECT)
@@ -43,6 +45,8 @@ def godot_import(glb: Path, project: Path) -> dict:
     if (glb.parent / "textures").is_dir():  # the glb references the maps beside it (textures/<id>_<lod>_<role>.png)
         shutil.copytree(glb.parent / "textures", project / "textures")
     shutil.copyfile(CHECK_SCRIPT, project / "godot_check.gd")
+    if morph is not None:
+        (project / "morph_check.txt").write_text(f"{morph[0]} {morph[1]}\n")
     env = {**os.environ, "LANG": "C.UTF-8", "LC_ALL": "C.UTF-8"}
     # --quit: scan and import the project's files, then leave (Godot 3.2 may abort while exiting
     # the editor; what counts is the imported scene it leaves in .import/)
@@ -67,12 +71,69 @@ def godot_import(glb: Path, project: Path) -> dict:
     return json.loads(lines[-1][len(MARKER) :])
 
 
+def _largest_target(glb) -> tuple[str, int, np.ndarray, np.ndarray]:
+    """The skin mesh's morph target that moves most: (mesh name, target index, base (N, 3), displacement (N, 3)),
+    decoded from the glb itself (normalised int16 values read as n / 32767, KHR_mesh_quantization)."""
+    doc = glb.json
+    node = next(n for n in doc["nodes"] if n.get("name") == "Head" and "mesh" in n)
+    prim = doc["meshes"][node["mesh"]]["primitives"][0]
+    base = glb.read_accessor(prim["attributes"]["POSITION"]).astype(np.float64)
+    best = (-1.0, -1, None)
+    for k, target in enumerate(prim.get("targets", [])):
+        acc = doc["accessors"][target["POSITION"]]
+        values = glb.read_accessor(target["POSITION"]).astype(np.float64)
+        if acc.get("normalized") and acc["componentType"] == 5122:
+            values = values / 32767.0
+        peak = float(np.abs(values).max())
+        if peak > best[0]:
+            best = (peak, k, values)
+    assert best[1] >= 0, "the skin has no morph target"
+    return "Head", best[1], base, best[2]
+
+
 @pytest.fixture(scope="module")
 def godot_report(delivered_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, dict]:
     entry = json.loads((delivered_run / "manifest.json").read_text())["avatars"][0]
     glb = delivered_run / entry["files"]["glb"]  # the manifest names the file: no name pattern here
-    report = godot_import(glb, tmp_path_factory.mktemp("godot") / "project")
-    return report, read_glb(glb).json, entry
+    parsed = read_glb(glb)
+    mesh, index, base, displacement = _largest_target(parsed)
+    report = godot_import(glb, tmp_path_factory.mktemp("godot") / "project", (mesh, index))
+    report["expected_morph"] = {"index": index, "base": base, "displacement": displacement}
+    return report, parsed.json, entry
+
+
+@pytest.fixture(scope="module")
+def godot_dense_report(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Godot's view of a glb written for Godot 3 (export.gltf_quantize and gltf_sparse_morphs off)."""
+    from exporters.gltf import export_glb
+    from exporters.shape_sets import ShapeSets
+    from pipeline.head_asset import head_asset
+    from pipeline.model.head_model import load_head_model
+
+    folder = tmp_path_factory.mktemp("godot_dense")
+    asset = head_asset(load_head_model(), folder / "textures", betas_seed=2, lod_face_budgets=[2000], texture_size=64)
+    arkit = ShapeSets({"expression": 0, "pose": 0, "arkit": 1})
+    glb = export_glb(asset, folder / "out" / "head.glb", quantize=False, sparse_morphs=False, shape_sets=arkit)
+    mesh, index, base, displacement = _largest_target(read_glb(glb))
+    report = godot_import(glb, folder / "project", (mesh, index))
+    report["expected_morph"] = {"index": index, "base": base, "displacement": displacement}
+    return report
+
+
+def _godot_displacement(report: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(Godot's displacement of the checked blend shape per Godot vertex, the glb's at the same vertices)."""
+    from scipy.spatial import cKDTree
+
+    morph, expected = report["morph"], report["expected_morph"]
+    assert "error" not in morph, morph
+    base = np.asarray(morph["base"], np.float64).reshape(-1, 3)
+    shaped = np.asarray(morph["shape"], np.float64).reshape(-1, 3)
+    # Godot may reorder or duplicate vertices (tangent generation): match each to the glb vertex at its place
+    distance, nearest = cKDTree(expected["base"]).query(base)
+    assert distance.max() < 1e-6
+    # Mesh.BLEND_SHAPE_MODE_NORMALIZED (0, what Godot 3's glTF importer sets) stores positions; RELATIVE deltas
+    got = shaped - base if morph["mode"] == 0 else shaped
+    return got, expected["displacement"][nearest]
 
 
 def test_godot_sees_the_flame_skeleton(godot_report):
@@ -93,8 +154,29 @@ def test_godot_has_every_morph_target_as_a_blend_shape(godot_report):
         if "mesh" in node
     }
     got = {m["name"]: m["blend_shapes"] for m in report["meshes"]}
-    assert got == expected and max(got.values()) > 200  # the skin: expressions, pose correctives, ARKit
+    assert got == expected and max(got.values()) >= 52  # the skin: the ARKit-52 set (export.gltf_blendshapes)
     assert all(m["skinned"] for m in report["meshes"])
+
+
+def test_godot3_decodes_a_dense_morph_target_to_the_glb_offsets(godot_dense_report):
+    """A glb written for Godot 3 (dense float morph targets): the skin's largest target, as Godot's importer
+    decoded it, moves every vertex by the displacement stored in the glb, to within float32 round-off."""
+    got, want = _godot_displacement(godot_dense_report)
+    assert np.abs(want).max() > 1e-3  # the target moves the skin by more than a millimetre
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_godot3_reads_the_default_sparse_quantised_morphs_as_zero(godot_report):
+    """Known limitation, measured: Godot 3.2.3 reads the default glb's morph targets (glTF sparse accessors,
+    KHR_mesh_quantization int16) as zero displacement, though the names and counts import. The README says so
+    and names the settings for Godot 3; this test fails, on purpose, the day Godot reads them."""
+    report, gltf, _entry = godot_report
+    node = next(n for n in gltf["nodes"] if n.get("name") == "Head" and "mesh" in n)
+    target = gltf["meshes"][node["mesh"]]["primitives"][0]["targets"][report["expected_morph"]["index"]]
+    accessor = gltf["accessors"][target["POSITION"]]
+    assert "sparse" in accessor and accessor["componentType"] == 5122 and accessor["normalized"]
+    got, want = _godot_displacement(report)
+    assert np.abs(want).max() > 1e-3 and np.abs(got).max() == 0.0
 
 
 def test_godot_binds_both_textures_on_every_material(godot_report):

@@ -20,6 +20,7 @@ import pytest
 from exporters.gltf import export_glb
 from exporters.textures import write_image
 from exporters.usd import export_usd
+from exporters.usd.blendshape_split import export_shapes, split_scales
 from pipeline.animation.sequence import FlameSequence
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, split_parts
 from pipeline.geometry.skinning import skin_lod
@@ -215,5 +216,5 @@ def test_quantized_glb_imports_into_blender_with_the_same_rig(tmp_path):
 
 
 def split_names(shape) -> list[str]:
-    """The names a blendshape gets in split mode."""
-    return [f"{shape.name}_pos", f"{shape.name}_neg"] if shape.group in ("expression", "pose") else [shape.name]
+    """The names a blendshape gets in split mode (a diagonal pose entry has no reachable ``_pos`` half)."""
+    return [s.name for s in export_shapes([shape], "split", split_scales([shape]))]

@@ -10,6 +10,8 @@ import exporters.usd  # noqa: F401  (registers the schema before any stage exist
 from exporters.usd import export_usd
 from exporters.usd.anim import source_weights
 from exporters.usd.blendshape_split import (
+    POSE_DIAGONAL,
+    POSE_DIAGONAL_SCALE,
     POSE_SCALE,
     export_shapes,
     source_of,
@@ -37,10 +39,11 @@ def test_split_mode_names_scales_and_keeps_arkit_single(asset):
     shapes = asset.lods[0].blendshapes
     written = export_shapes(shapes, "split", split_scales(shapes, asset.rig_maps))
     names = [s.name for s in written]
+    # pose_00 is the neck's R_xx − 1 <= 0: its _pos half could never get a weight and is not written
     assert names == ["exp_00_pos", "exp_00_neg", "exp_01_pos", "exp_01_neg", "exp_02_pos", "exp_02_neg",
-                     "pose_00_pos", "pose_00_neg", "jawOpen"]  # fmt: skip
+                     "pose_00_neg", "jawOpen"]  # fmt: skip
     by_name = {s.name: s for s in written}
-    assert by_name["pose_00_pos"].scale == POSE_SCALE and by_name["pose_00_neg"].scale == -POSE_SCALE
+    assert by_name["pose_00_neg"].scale == -POSE_DIAGONAL_SCALE
     assert by_name["exp_01_pos"].scale > 0 > by_name["exp_01_neg"].scale
     assert by_name["jawOpen"].scale == 1.0
     np.testing.assert_array_equal(by_name["jawOpen"].offsets, asset.lods[0].blendshape("jawOpen").offsets)
@@ -69,13 +72,15 @@ def test_split_weights_stay_in_unit_range_and_reproduce_signed_deformation(asset
         assert np.abs(split - signed).max() < 1e-6
 
 
-def test_pose_scale_covers_every_rotation():
+def test_pose_scales_are_the_exact_reach_of_every_rotation():
     rng = np.random.default_rng(3)
-    theta = rng.uniform(-np.pi, np.pi, (200, 15))
-    features = np.concatenate(
-        [v for k, v in source_weights(FlameSequence(theta, np.zeros((200, 50)), 1.0)).items() if k.startswith("pose")]
-    )
-    assert np.abs(features).max() <= POSE_SCALE
+    theta = rng.uniform(-np.pi, np.pi, (400, 15))
+    curves = source_weights(FlameSequence(theta, np.zeros((400, 50)), 1.0))
+    pose = {int(k[5:]): v for k, v in curves.items() if k.startswith("pose")}
+    diagonal = np.concatenate([v for k, v in pose.items() if k % 9 in POSE_DIAGONAL])
+    off = np.concatenate([v for k, v in pose.items() if k % 9 not in POSE_DIAGONAL])
+    assert diagonal.max() <= 1e-12 and diagonal.min() >= -POSE_DIAGONAL_SCALE and diagonal.min() < -1.5
+    assert np.abs(off).max() <= POSE_SCALE and np.abs(off).max() > 0.95  # the scales are reached, not loose
 
 
 def test_scales_cover_rig_map_reach_and_known_animation(asset):

@@ -21,6 +21,7 @@ import trimesh
 import xatlas
 
 from exporters.gltf import export_glb
+from exporters.usd.blendshape_split import export_shapes, split_scales
 from pipeline.asset import JOINT_NAMES, JOINT_PARENTS, AvatarAsset, Skeleton
 from pipeline.errors import UserError
 from pipeline.geometry.skinning import rodrigues, skin_lod
@@ -302,7 +303,8 @@ def test_morph_targets_are_named_after_the_asset_shapes(exported):
     split = Glb(exported.static).doc["meshes"][0]
     expected = []
     for s in shapes:
-        expected += [f"{s.name}_pos", f"{s.name}_neg"] if s.group in ("expression", "pose") else [s.name]
+        expected += [n.name for n in export_shapes([s], "split", split_scales([s]))]
+    assert expected[6:8] == ["pose_00_neg", "jawOpen"]  # a diagonal pose entry (R_xx - 1 <= 0) has no _pos half
     assert split["extras"]["targetNames"] == expected
     assert len(split["primitives"][0]["targets"]) == len(expected) == len(split["weights"])
     signed = Glb(exported.signed).doc["meshes"][0]
@@ -515,3 +517,35 @@ def test_quantized_morph_targets_are_int16_within_half_a_step(exported):
 
     assert 2 * value_bytes(packed) <= value_bytes(plain)  # int16 instead of float32
     assert exported.quantized.stat().st_size < exported.default.stat().st_size
+
+
+def test_quantized_vertex_attributes_decode_to_the_float_ones(exported):
+    """KHR_mesh_quantization on the vertices: int8 normals and tangents, uint16 UVs and weights, uint8 joints."""
+    plain, packed = Glb(exported.default), Glb(exported.quantized)
+    np.testing.assert_array_equal(packed.attribute("POSITION"), plain.attribute("POSITION"))
+    types = {k: packed.doc["accessors"][i]["componentType"] for k, i in packed.primitive["attributes"].items()}
+    assert types == {"POSITION": 5126, "NORMAL": 5120, "TANGENT": 5120, "TEXCOORD_0": 5123,
+                     "JOINTS_0": 5121, "WEIGHTS_0": 5123}  # fmt: skip
+    normal = packed.attribute("NORMAL").astype(np.float64) / 127.0
+    unit = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    cos = np.sum(unit * plain.attribute("NORMAL"), axis=1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 1.0
+    tangent = packed.attribute("TANGENT").astype(np.float64) / 127.0
+    np.testing.assert_array_equal(np.sign(tangent[:, 3]), plain.attribute("TANGENT")[:, 3])
+    np.testing.assert_allclose(
+        packed.attribute("TEXCOORD_0") / 65535.0, plain.attribute("TEXCOORD_0"), atol=0.6 / 65535
+    )
+    weights = packed.attribute("WEIGHTS_0").astype(np.int64)
+    assert np.all(weights.sum(axis=1) == 65535)  # rows sum to exactly 1
+    np.testing.assert_allclose(
+        weights / 65535.0, plain.attribute("WEIGHTS_0"), atol=2.0 / 65535
+    )  # the largest takes the rounding
+    joints, plain_joints = packed.attribute("JOINTS_0"), plain.attribute("JOINTS_0")
+    np.testing.assert_array_equal(joints[weights > 0], plain_joints[weights > 0])
+    assert np.all(joints[weights == 0] == 0)
+    sizes = {
+        k: packed.view(packed.doc["accessors"][i]["bufferView"]).__len__()
+        for k, i in packed.primitive["attributes"].items()
+    }
+    n = len(packed.attribute("POSITION"))
+    assert sum(sizes.values()) == 36 * n  # 12 position + 4 normal + 4 tangent + 4 uv + 4 joints + 8 weights, not 72

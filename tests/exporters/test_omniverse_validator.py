@@ -63,8 +63,8 @@ def _run(config: dict, folder: Path) -> Path:
         cwd=REPO,
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    (usd,) = sorted(out.glob("*/*.usdc"))
-    return usd
+    (entry,) = json.loads((out / "manifest.json").read_text())["avatars"]
+    return out / entry["files"]["usd"]  # the interface layer; its payload holds the geometry
 
 
 def _omni_issues(cli: Path, usd: Path, tmp_path: Path, *extra: str) -> tuple[dict, list[str]]:

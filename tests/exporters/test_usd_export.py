@@ -87,7 +87,7 @@ def test_every_blendshape_target_exists_with_matching_sizes(usda, asset):
     binding = UsdSkel.BindingAPI(mesh)
     names = list(binding.GetBlendShapesAttr().Get())
     targets = binding.GetBlendShapeTargetsRel().GetTargets()
-    assert len(names) == len(targets) == 2 * 4 + 1  # 3 exp + 1 pose split, jawOpen single
+    assert len(names) == len(targets) == 2 * 3 + 1 + 1  # 3 exp split, pose_00_neg (a diagonal entry), jawOpen
     assert [t.name for t in targets] == names
     n_points = len(UsdGeom.Mesh(mesh).GetPointsAttr().Get())
     for target in targets:

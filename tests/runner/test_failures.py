@@ -60,7 +60,7 @@ class BreakTextureExport(ExportStage):
     def run(self, inputs, settings, ctx):
         out = super().run(inputs, settings, ctx)
         if ctx.avatar.id == BAD:
-            (ctx.output_dir("files") / "textures" / f"{ctx.avatar.id}_lod0_albedo.png").unlink()
+            (ctx.output_dir("files") / "textures" / f"{ctx.avatar.id}_lod0_albedo.jpg").unlink()
         return out
 
 

@@ -39,7 +39,7 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
         assert a["files"]["glb_lods"] == [f"{aid}/{aid}.glb", f"{aid}/{aid}_lod1.glb", f"{aid}/{aid}_lod2.glb"]
         assert a["files"]["thumbnail"] == f"{aid}/{aid}_thumb.png"
         # head mode's normal maps are flat (one colour): left out, the materials say so
-        assert {f"{aid}/textures/{aid}_lod{i}_albedo.png" for i in range(3)} == set(a["files"]["textures"])
+        assert {f"{aid}/textures/{aid}_lod{i}_albedo.jpg" for i in range(3)} == set(a["files"]["textures"])
         assert a["bytes"]["total"] == sum(a["bytes"][k] for k in ("usd", "glb", "textures")) > 0
         assert all(lod["bytes"]["glb"] > 0 and lod["bytes"]["usd"] > 0 for lod in a["lods"])
         # head mode: lod0 is the model's own mesh, then one LOD per smaller lod.faces budget
@@ -52,7 +52,7 @@ def test_tiny_run_delivers_valid_varied_avatars(finished_run: Path):
     assert m["avatars"][0]["seed"] != m["avatars"][1]["seed"]
     assert m["avatars"][0]["content_hash"] != m["avatars"][1]["content_hash"]
     report = validate_paths([finished_run])  # the delivered files pass `ganhead validate`
-    assert report.passed and len(report.assets) == 9  # per avatar the .usdc and a glb per LOD (3); OUT/crowd.usda
+    assert report.passed and len(report.assets) == 11  # per avatar the .usdc, its payload and a glb per LOD (3); crowd
 
 
 def test_thumbnails_and_contact_sheet_show_different_heads(finished_run: Path):
@@ -99,7 +99,9 @@ def test_settings_change_reruns_only_downstream_stages(copy_run, cli_main, tmp_p
     for a, b in zip(before["avatars"], after["avatars"], strict=True):
         assert a["stages"]["head"]["key"] == b["stages"]["head"]["key"]
         assert a["content_hash"] == b["content_hash"]
-        assert a["hashes"][a["files"]["usd"]] != b["hashes"][b["files"]["usd"]]
+        # the blendshapes live in the payload; the interface layer (name, kind, box) stays byte for byte
+        assert a["hashes"][a["files"]["usd_payload"]] != b["hashes"][b["files"]["usd_payload"]]
+        assert a["hashes"][a["files"]["usd"]] == b["hashes"][b["files"]["usd"]]
 
     texture = write_config(tmp_path / "texture.yaml", preview={"size": 96}, bake={"texture_sizes": [64, 32]})
     assert cli_main(["run", str(texture), "--out", str(out)]) == 0

@@ -84,8 +84,13 @@ def test_export_writes_what_the_settings_ask(built: dict, tmp_path: Path):
     spec = built["spec"]
     settings = ExportSettings(usd_format="usda", gltf=False)
     meta = ExportStage().run({"asset": built["asset"]}, settings, _ctx(spec, tmp_path / "e", built["model"]))["files"]
-    assert meta["usd"] == f"{spec.id}.usda" and meta["glb"] is None
-    assert sorted(p.name for p in (tmp_path / "e" / "files").iterdir()) == [f"{spec.id}.usda", "textures"]
+    assert meta["usd"] == f"{spec.id}.usda" and meta["usd_payload"] == f"{spec.id}_payload.usda" and meta["glb"] is None
+    files = sorted(p.name for p in (tmp_path / "e" / "files").iterdir())
+    assert files == [f"{spec.id}.usda", f"{spec.id}_payload.usda", "textures"]
+    one = ExportSettings(usd_format="usda", gltf=False, usd_payload=False)
+    meta = ExportStage().run({"asset": built["asset"]}, one, _ctx(spec, tmp_path / "one", built["model"]))["files"]
+    assert meta["usd_payload"] is None
+    assert sorted(p.name for p in (tmp_path / "one" / "files").iterdir()) == [f"{spec.id}.usda", "textures"]
 
 
 def test_preview_reads_lod0_and_its_albedo_from_the_exported_file(built: dict):
@@ -106,8 +111,10 @@ def test_preview_reads_lod0_and_its_albedo_from_the_exported_file(built: dict):
         else asset.points[asset.faces],
     )
     assert len(lod0["uv_faces"]) == asset.n_faces
-    albedo = np.asarray(Image.open(asset.textures["albedo"]).convert("RGB"))
-    assert np.array_equal(lod0["texture"], albedo)
+    delivered = next((files.path / "textures").glob(f"{built['spec'].id}_lod0_albedo.*"))
+    assert np.array_equal(lod0["texture"], np.asarray(Image.open(delivered).convert("RGB")))  # the file it is bound to
+    baked = np.asarray(Image.open(asset.textures["albedo"]).convert("RGB")).astype(np.int16)
+    assert np.abs(lod0["texture"].astype(np.int16) - baked).mean() < 3.0  # a JPEG of the baked map (quality 85)
 
 
 def test_validate_passes_clean_files_and_refuses_broken_ones(built: dict, tmp_path: Path):
@@ -119,7 +126,7 @@ def test_validate_passes_clean_files_and_refuses_broken_ones(built: dict, tmp_pa
     assert meta["report"]["passed"] and meta["report"]["files"] == [f"{spec.id}.usdc", *glbs]
     broken = tmp_path / "broken"
     shutil.copytree(files.path, broken)
-    (broken / "textures" / f"{spec.id}_lod1_albedo.png").unlink()
+    (broken / "textures" / f"{spec.id}_lod1_albedo.jpg").unlink()
     with pytest.raises(StageFailed) as err:
         ValidateStage().run(
             {"files": _artifact("files", broken, files.meta)},
