@@ -19,32 +19,27 @@ A field with no surface inside the grid stops the avatar (a deterministic, cache
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from pipeline.config import config_field
-from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
-
-if TYPE_CHECKING:
-    from pipeline.config import Config
+from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageFailed, StageSettings
 
 
-def _geometry_default(module: str, name: str) -> Any:
-    """A default from `pipeline.geometry` (imported only when settings are made: it pulls in scipy)."""
-    import importlib
+def _near() -> float:
+    from pipeline.geometry.extract import DEFAULT_NEAR  # imported only when settings are made: scipy
 
-    return getattr(importlib.import_module(f"pipeline.geometry.{module}"), name)
+    return DEFAULT_NEAR
 
 
 class ExtractSettings(StageSettings):
-    """Settings of `ExtractStage`."""
+    """Mesh extraction (MISE + marching cubes of the canonical surface)."""
 
-    resolution: int = config_field("extract.resolution")
-    mise_start: int = config_field("extract.mise_start")
+    resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis.")
+    mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE grid resolution per axis.")
     margin: float = Field(1.1, gt=1.0, le=2.0, description="Cube side / largest extent of the canonical FLAME.")
     near: float = Field(
-        default_factory=lambda: _geometry_default("extract", "DEFAULT_NEAR"),
+        default_factory=_near,
         ge=0.0,
         description="MISE refinement margin around the level, logit units.",
     )
@@ -62,6 +57,14 @@ class ExtractSettings(StageSettings):
         description="N's detail normals are kept up to this angle from the surface's normals; beyond it they "
         "turn back toward them, fully at 90° (a normal across the surface shades black).",
     )
+
+    @model_validator(mode="after")
+    def _start_below_final(self) -> ExtractSettings:
+        if self.mise_start > self.resolution:
+            raise ConfigFieldError(
+                "mise_start", f"must not exceed extract.resolution (got {self.mise_start} > {self.resolution})"
+            )
+        return self
 
 
 def extract_canonical(fields: Any, settings: ExtractSettings, chunk: int) -> Any:
@@ -126,12 +129,9 @@ class ExtractStage(Stage):
     name = "extract"
     version = 4
     Settings = ExtractSettings
+    section = "extract"
     inputs = ("codes",)
     outputs = ("surface",)
-
-    @classmethod
-    def settings_from_config(cls, config: Config) -> ExtractSettings:
-        return ExtractSettings(resolution=config.extract.resolution, mise_start=config.extract.mise_start)
 
     def run(self, inputs: Mapping[str, Artifact], settings: ExtractSettings, ctx: StageContext) -> dict[str, dict]:
         import numpy as np
@@ -182,86 +182,3 @@ class ExtractStage(Stage):
         }
         save_surface(ctx.output_dir("surface"), arrays, facts)
         return {"surface": facts}
-
-
-# ---------------------------------------------------------------------------------------- bench
-
-
-def _chamfer(a: Any, b: Any) -> float:
-    """Symmetric mean nearest-neighbour distance between two point sets."""
-    from scipy.spatial import cKDTree
-
-    da, _ = cKDTree(b).query(a, workers=-1)
-    db, _ = cKDTree(a).query(b, workers=-1)
-    return float(0.5 * (da.mean() + db.mean()))
-
-
-def bench_extract(
-    resolution: int = 256,
-    dense: bool = True,
-    start: int = 32,
-    samples: int = 400_000,
-    lattice: int = 129,
-) -> dict[str, Any]:
-    """MISE's savings and speed at the defaults, on this machine, on an analytic head-like occupancy.
-
-    The occupancy is the embedded head model's template in the canonical pose as a signed
-    distance (×50 per model unit, sign by fast winding number) sampled on a ``lattice``³ grid and
-    interpolated (`pipeline.build.fields.template_fields`), so the numbers do not depend on a
-    checkpoint. Measured: MISE against a dense grid at ``resolution``: evaluations, ratio,
-    Chamfer distance between the two surfaces as a fraction of the head size (largest extent).
-    The whole job's stage times are the ``run`` bench's.
-
-    Args:
-        resolution: final grid resolution.
-        dense: also evaluate the dense grid (ratio and Chamfer).
-        start: coarsest MISE resolution.
-        samples: surface samples of the analytic signed distance.
-        lattice: lattice of the analytic field (0 = exact evaluation, much slower).
-
-    Returns:
-        flat metrics (seconds, counts, ratios).
-    """
-    import time
-
-    import numpy as np
-    import torch
-
-    from pipeline.build.fields import template_fields
-    from pipeline.geometry.extract import dense_occupancy, grid_around, mise_occupancy, surface_from_grid
-    from pipeline.model.head_model import load_head_model
-
-    head = load_head_model()
-    t0 = time.perf_counter()
-    fields = template_fields(head, samples=samples, lattice=lattice or None)
-    out: dict[str, Any] = {
-        "resolution": resolution,
-        "torch_threads": torch.get_num_threads(),
-        "analytic_setup_seconds": round(time.perf_counter() - t0, 2),
-    }
-    grid = grid_around(fields.flame_vertices, resolution, 1.1)
-    t0 = time.perf_counter()
-    mise = mise_occupancy(fields.occupancy, grid, start)
-    out["mise_seconds"] = round(time.perf_counter() - t0, 2)
-    out["mise_evaluations"] = mise.n_evaluations
-    out["dense_evaluations"] = grid.n_points
-    out["mise_ratio"] = round(mise.n_evaluations / grid.n_points, 4)
-    t0 = time.perf_counter()
-    surf_m = surface_from_grid(mise, anchors=fields.anchors)
-    mc_seconds = time.perf_counter() - t0
-    out["marching_cubes_seconds"] = round(mc_seconds, 2)
-    out["surface_faces"] = int(surf_m.faces.shape[0])
-    out["watertight"] = surf_m.watertight
-    if dense:
-        t0 = time.perf_counter()
-        full = dense_occupancy(fields.occupancy, grid)
-        out["dense_seconds"] = round(time.perf_counter() - t0, 2)
-        surf_d = surface_from_grid(full, anchors=fields.anchors)
-        size = float(np.max(np.ptp(surf_d.points, axis=0)))
-        chamfer = _chamfer(surf_m.points, surf_d.points)
-        out["chamfer_model_units"] = round(chamfer, 7)
-        out["chamfer_fraction_of_head"] = round(chamfer / size, 7)
-        out["identical_to_dense"] = bool(
-            np.array_equal(surf_m.points, surf_d.points) and np.array_equal(surf_m.faces, surf_d.faces)
-        )
-    return out

@@ -82,12 +82,12 @@ def test_head_stage_gives_other_seeds_other_people(built: dict, tiny: Config, tm
 
 def test_export_writes_what_the_settings_ask(built: dict, tmp_path: Path):
     spec = built["spec"]
-    settings = ExportSettings(usd_format="usda", gltf=False)
+    settings = ExportSettings(usd={"format": "usda"}, gltf=False)
     meta = ExportStage().run({"asset": built["asset"]}, settings, _ctx(spec, tmp_path / "e", built["model"]))["files"]
     assert meta["usd"] == f"{spec.id}.usda" and meta["usd_payload"] == f"{spec.id}_payload.usda" and meta["glb"] is None
     files = sorted(p.name for p in (tmp_path / "e" / "files").iterdir())
     assert files == [f"{spec.id}.usda", f"{spec.id}_payload.usda", "textures"]
-    one = ExportSettings(usd_format="usda", gltf=False, usd_payload=False)
+    one = ExportSettings(usd={"format": "usda", "payload": False}, gltf=False)
     meta = ExportStage().run({"asset": built["asset"]}, one, _ctx(spec, tmp_path / "one", built["model"]))["files"]
     assert meta["usd_payload"] is None
     assert sorted(p.name for p in (tmp_path / "one" / "files").iterdir()) == [f"{spec.id}.usda", "textures"]
