@@ -122,7 +122,7 @@ def test_a_plugin_stage_and_rule_run_through_the_cli(tmp_path):
     # the plug-in rule fails a file without the skin mesh: rename it and validate again
     from pxr import Usd
 
-    usd = next((out / avatar["id"]).glob("*.usdc"))
+    usd = out / avatar["files"]["usd_payload"]  # the layer that holds the asset (its .usdc is an interface over it)
     stage = Usd.Stage.Open(str(usd))
     vset = stage.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD")
     for name in vset.GetVariantNames():

@@ -108,7 +108,7 @@ def test_sample_run_delivers_valid_assets(sample_run: Path):
     first, second = m["avatars"]
     assert first["content_hash"] != second["content_hash"]  # other seeds: other codes and β
     report = validate_paths([sample_run])
-    assert report.passed and len(report.assets) == 2 + 2 * 2 + 1  # two .usdc, a .glb per LOD (2) each, crowd.usda
+    assert report.passed and len(report.assets) == 2 * 2 + 2 * 2 + 1  # .usdc + payload, a glb per LOD each; crowd
     assert (sample_run / "contact_sheet.png").is_file()
 
 
