@@ -26,11 +26,11 @@ from typing import TypeVar
 
 import numpy as np
 
-from exporters.usd.blendshape_split import POSE_DIAGONAL
 from pipeline.asset_names import POSE_NAMES
 
 SETS = ("expression", "pose", "arkit")
 EVERY_LOD = 1 << 16
+POSE_DIAGONAL = (0, 4, 8)  # entries of each joint's flattened 3x3 block of R - I on its diagonal
 T = TypeVar("T")
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from exporters.shape_sets import POSE_DIAGONAL
 from pipeline.asset import BlendShape, RigMaps
 from pipeline.asset_names import EXPRESSION_NAMES, POSE_NAMES
 
@@ -34,7 +35,6 @@ WEIGHT_MODES = ("split", "signed")
 SIGNED_GROUPS = ("expression", "pose")
 POSE_SCALE = 1.0  # |R_ij| <= 1 off the diagonal
 POSE_DIAGONAL_SCALE = 2.0  # R_ii - 1 in [-2, 0]
-POSE_DIAGONAL = (0, 4, 8)  # entries of each joint's flattened 3x3 block
 DEFAULT_EXPRESSION_SCALE = 3.0
 _UNREACHED = 1e-9  # a weight this small is float round-off, not reach
 
