@@ -116,9 +116,7 @@ def avatar_specs(config: Config, source: str = "config", registry: StageRegistry
         named = [getattr(ref, "avatar_id", None) for ref in inputs]  # inputs that name their avatar (codes files)
         if all(isinstance(n, str) and SAFE_ID.fullmatch(n) for n in named) and len(set(named)) == len(named):
             ids = named
-        return [
-            AvatarSpec(ids[i], i, avatar_seed(batch.seed, i), mode, ref.mesh, ref) for i, ref in enumerate(inputs)
-        ]
+        return [AvatarSpec(ids[i], i, avatar_seed(batch.seed, i), mode, ref.mesh, ref) for i, ref in enumerate(inputs)]
     return [
         AvatarSpec(batch.avatar_id(i), i, avatar_seed(batch.seed, i), config.source.mode) for i in range(batch.count)
     ]

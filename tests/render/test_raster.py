@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from pipeline.benchmarks.render import bench_render, make_icosphere
 from pipeline.render import (
     STUDIO_LIGHTING,
     Camera,
@@ -22,7 +23,6 @@ from pipeline.render import (
     save_png,
     srgb_to_linear,
 )
-from pipeline.benchmarks.render import bench_render, make_icosphere
 
 # A camera at z = 1 looking down -Z with tan(fov/2) = 0.5: on a 64 x 48 image the focal length is
 # 48 px, so the world point (X, Y, 0) lands on pixel (32 + 48 X, 24 - 48 Y).
