@@ -55,7 +55,7 @@ LAYERS: list[tuple[str, int, tuple[str, ...]]] = [
     ("validation", 30, ("pipeline.validation",)),  # torch-free CI gate
     ("geometry", 20, ("pipeline.geometry",)),  # numpy in, numpy out
     ("animation", 20, ("pipeline.animation",)),
-    ("render", 20, ("pipeline.render",)),
+    ("render", 25, ("pipeline.render",)),  # above geometry: it shades with its vertex normals
     ("base", 0, ("pipeline.asset", "pipeline.asset_names", "pipeline.errors", "pipeline.atomic", "pipeline.fileperm")),
     ("base", 0, ("pipeline.console",)),  # the one stderr console (the CLI and data's progress bars)
 ]

@@ -53,6 +53,7 @@ if __package__ in (None, ""):  # run as a script: the repository root holds the 
 from pipeline.atomic import atomic_path  # noqa: E402
 from pipeline.data.scans import ScanError  # noqa: E402
 from pipeline.data.scans.obj import parse_obj_records  # noqa: E402
+from pipeline.geometry.attributes import vertex_normals  # noqa: E402
 
 ANNY_VERSION = "0.6.2"
 ANNY_WHEEL = f"anny-{ANNY_VERSION}-py3-none-any.whl"
@@ -213,15 +214,6 @@ def triangulate(polys: Sequence[Sequence[int]]) -> np.ndarray:
     """Fan-triangulate polygons (T, 3), keeping their (counter-clockwise from outside) winding."""
     tris = [(p[0], p[i], p[i + 1]) for p in polys for i in range(1, len(p) - 1)]
     return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) of a triangle mesh, in the frame of ``v``."""
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def vertex_components(f: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -575,7 +567,7 @@ def build(src: WheelSource) -> Built:
     units_skin = {u: np.where(skin[:, None], units[u][:n_v], 0.0) for u in ARKIT_NAMES}
 
     # ---- landmarks and face mask on the template
-    normals = vertex_normals(v_template, f)
+    normals = vertex_normals(v_template, f, unused=(0.0, 0.0, 0.0), dtype=np.float64)
     midline = np.abs(mesh.v[kept, 0]) < 1e-9
     ear_masks = []
     for side in ("l", "r"):

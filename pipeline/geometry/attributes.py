@@ -12,25 +12,46 @@ from pipeline.asset import INFLUENCES, BlendShape
 SPARSE_THRESHOLD = 1e-6  # metres: offsets below this are dropped from the sparse targets
 
 
-def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
+def vertex_normals(
+    points: np.ndarray,
+    faces: np.ndarray,
+    *,
+    weld: bool = False,
+    unused: tuple[float, float, float] = (0.0, 1.0, 0.0),
+    dtype: type = np.float32,
+) -> np.ndarray:
+    """Area-weighted unit vertex normals (the one implementation; the renderer uses it too).
 
     Args:
-        points: (V, 3) float positions.
+        points: (V, 3) float positions, any frame; normals come out in the same frame.
         faces: (F, 3) int counter-clockwise triangles.
+        weld: accumulate over vertices at bit-identical positions, so a mesh whose vertices are
+            split along UV seams shades without a visible seam.
+        unused: the normal of a vertex no (non-degenerate) face touches.
+        dtype: of the result (sums are float64 either way).
 
     Returns:
-        (V, 3) float32 unit normals (+Y for vertices no face touches).
+        (V, 3) unit normals of ``dtype``.
     """
-    p = np.asarray(points, dtype=np.float64)
-    tri = p[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(p)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(length > 1e-20, n / np.where(length > 1e-20, length, 1.0), np.array([0.0, 1.0, 0.0]))
-    return n.astype(np.float32)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    fcs = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    tri = pts[fcs]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |n| = 2 * area
+    if weld and len(pts):
+        _, group = np.unique(pts, axis=0, return_inverse=True)
+        group = group.reshape(-1)
+    else:
+        group = np.arange(len(pts))
+    n_groups = int(group.max()) + 1 if len(group) else 0
+    corner = group[fcs].reshape(-1)
+    acc = np.stack(
+        [np.bincount(corner, weights=np.repeat(face_n[:, c], 3), minlength=n_groups) for c in range(3)],
+        axis=1,
+    )
+    normals = acc[group] if n_groups else np.zeros((0, 3))
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    out = np.where(length > 0, normals / np.where(length > 0, length, 1.0), np.asarray(unused, np.float64))
+    return out.astype(dtype)
 
 
 def limit_deviation(normals: np.ndarray, reference: np.ndarray, max_deg: float, cut_deg: float = 90.0) -> np.ndarray:

@@ -31,6 +31,7 @@ from typing import Literal
 
 import numpy as np
 
+from pipeline.geometry.attributes import vertex_normals as geometry_vertex_normals
 from pipeline.render.camera import Camera, Vec3, frame_head
 
 ColorLike = tuple[float, float, float] | np.ndarray
@@ -165,35 +166,9 @@ STUDIO_LIGHTING = Lighting(
 
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray, *, weld: bool = True) -> np.ndarray:
-    """Smooth, area-weighted vertex normals.
-
-    Args:
-        points: (V, 3) float array, any frame; normals come out in the same frame.
-        faces: (F, 3) int array of vertex indices, counter-clockwise seen from outside.
-        weld: accumulate over vertices at bit-identical positions, so meshes whose vertices are
-            split along UV seams still shade without a visible seam.
-
-    Returns:
-        (V, 3) float64 unit normals; vertices used by no (non-degenerate) face get zeros.
-    """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    fcs = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    tri = pts[fcs]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |n| = 2 * area
-    if weld and len(pts):
-        _, group = np.unique(pts, axis=0, return_inverse=True)
-        group = group.reshape(-1)
-    else:
-        group = np.arange(len(pts))
-    n_groups = int(group.max()) + 1 if len(group) else 0
-    corner = group[fcs].reshape(-1)
-    acc = np.stack(
-        [np.bincount(corner, weights=np.repeat(face_n[:, c], 3), minlength=n_groups) for c in range(3)],
-        axis=1,
-    )
-    normals = acc[group] if n_groups else np.zeros((0, 3))
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+    """(V, 3) float64 smooth normals as the renderer shades them: welded at bit-identical positions
+    (UV-seam copies shade as one), zeros where no face touches (`pipeline.geometry.attributes`)."""
+    return geometry_vertex_normals(points, faces, weld=weld, unused=(0.0, 0.0, 0.0), dtype=np.float64)
 
 
 # ----------------------------------------------------------------------------------------------
