@@ -27,6 +27,7 @@ import igl
 import numpy as np
 from scipy import ndimage
 
+from pipeline.geometry.defaults import BAKE_PADDING
 from pipeline.geometry.tangents import split_seams, vertex_tangents
 
 Field = Callable[[np.ndarray], np.ndarray]
@@ -589,7 +590,7 @@ def bake_maps(
     color: Field | np.ndarray,
     normal: Field | np.ndarray,
     *,
-    padding: int = 4,
+    padding: int = BAKE_PADDING,
     tangent_points: np.ndarray | None = None,
     sample_spacing: float | None = None,
     groups: tuple[GroupLocators, np.ndarray] | None = None,

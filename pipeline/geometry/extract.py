@@ -30,10 +30,11 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 from skimage import measure
 
+from pipeline.geometry.defaults import EXTRACT_MARGIN, MIN_PART_FRACTION, MISE_DILATION, MISE_NEAR
+
 OccupancyFn = Callable[[np.ndarray], np.ndarray]
 
 DEFAULT_CHUNK = 131_072  # points per occupancy call
-DEFAULT_NEAR = 0.5  # logit units: cells with a corner this close to the level are refined too
 HEAD_PART = "skin"
 _PAD_EPS = 1e-6  # the padding shell lies at least this far below the level
 
@@ -75,7 +76,7 @@ class Grid:
         return (origin + np.asarray(index, dtype=np.float64) * self.spacing).astype(np.float32)
 
 
-def grid_around(points: np.ndarray, resolution: int, margin: float = 1.1) -> Grid:
+def grid_around(points: np.ndarray, resolution: int, margin: float = EXTRACT_MARGIN) -> Grid:
     """The cube GANHead extracts in: the bounding box's largest extent × ``margin``, centred on it.
 
     Args:
@@ -245,8 +246,8 @@ def mise_occupancy(
     start: int = 32,
     *,
     level: float = 0.0,
-    near: float = DEFAULT_NEAR,
-    dilation: int = 1,
+    near: float = MISE_NEAR,
+    dilation: int = MISE_DILATION,
     final_dilation: int | None = None,
     chunk: int = DEFAULT_CHUNK,
 ) -> OccupancyGrid:
@@ -424,7 +425,7 @@ def select_parts(
     faces: np.ndarray,
     *,
     centre: np.ndarray | None = None,
-    min_part_fraction: float = 0.005,
+    min_part_fraction: float = MIN_PART_FRACTION,
     anchors: Mapping[str, np.ndarray] | None = None,
     drop_unanchored: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
@@ -520,7 +521,7 @@ def surface_from_grid(
     *,
     level: float = 0.0,
     centre: np.ndarray | None = None,
-    min_part_fraction: float = 0.005,
+    min_part_fraction: float = MIN_PART_FRACTION,
     anchors: Mapping[str, np.ndarray] | None = None,
     drop_unanchored: bool = False,
 ) -> Surface:
@@ -564,12 +565,12 @@ def extract_surface(
     *,
     start: int = 32,
     level: float = 0.0,
-    near: float = DEFAULT_NEAR,
-    dilation: int = 1,
+    near: float = MISE_NEAR,
+    dilation: int = MISE_DILATION,
     final_dilation: int | None = None,
     dense: bool = False,
     centre: np.ndarray | None = None,
-    min_part_fraction: float = 0.005,
+    min_part_fraction: float = MIN_PART_FRACTION,
     anchors: Mapping[str, np.ndarray] | None = None,
     drop_unanchored: bool = False,
     chunk: int = DEFAULT_CHUNK,

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field
 
+from pipeline.geometry.defaults import BAKE_PADDING
 from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageSettings
 
 if TYPE_CHECKING:
@@ -51,7 +52,7 @@ class BakeSettings(StageSettings):
         description="Texture size in pixels per LOD (a power of two), one per lod.faces entry.",
     )
     format: Literal["png8", "png16", "exr"] = Field("png8", description="Texture file format.")
-    padding: int = Field(4, ge=0, le=64, description="Dilation past chart edges, in pixels.")
+    padding: int = Field(BAKE_PADDING, ge=0, le=64, description="Dilation past chart edges, in pixels.")
     sample_at: Literal["grid", "texels"] = Field(
         "grid",
         description="grid: project a per-face lattice at the extraction grid's spacing (or the texel size, if "

@@ -23,13 +23,8 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
+from pipeline.geometry.defaults import EXTRACT_MARGIN, MIN_PART_FRACTION, MISE_DILATION, MISE_NEAR
 from pipeline.runner.stage import Artifact, ConfigFieldError, Stage, StageContext, StageFailed, StageSettings
-
-
-def _near() -> float:
-    from pipeline.geometry.extract import DEFAULT_NEAR  # imported only when settings are made: scipy
-
-    return DEFAULT_NEAR
 
 
 class ExtractSettings(StageSettings):
@@ -37,18 +32,23 @@ class ExtractSettings(StageSettings):
 
     resolution: int = Field(256, ge=16, le=1024, description="Final grid resolution per axis.")
     mise_start: int = Field(32, ge=8, le=256, description="Coarsest MISE grid resolution per axis.")
-    margin: float = Field(1.1, gt=1.0, le=2.0, description="Cube side / largest extent of the canonical FLAME.")
+    margin: float = Field(
+        EXTRACT_MARGIN, gt=1.0, le=2.0, description="Cube side / largest extent of the canonical FLAME."
+    )
     near: float = Field(
-        default_factory=_near,
+        MISE_NEAR,
         ge=0.0,
         description="MISE refinement margin around the level, logit units.",
     )
-    dilation: int = Field(1, ge=0, le=4, description="MISE active-cell dilation per level, cells.")
+    dilation: int = Field(MISE_DILATION, ge=0, le=4, description="MISE active-cell dilation per level, cells.")
     final_dilation: int = Field(
         0, ge=0, le=4, description="MISE dilation of the last level, cells (the surface is known there)."
     )
     min_part_fraction: float = Field(
-        0.005, ge=0.0, le=1.0, description="Extra components (eyes) are kept when their area ≥ this × the head's."
+        MIN_PART_FRACTION,
+        ge=0.0,
+        le=1.0,
+        description="Extra components (eyes) are kept when their area ≥ this × the head's.",
     )
     detail_normal_max_deg: float = Field(
         25.0,

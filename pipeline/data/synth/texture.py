@@ -28,6 +28,7 @@ from pipeline.data.synth.hair import HairSDF, smoothstep
 from pipeline.data.synth.noise import ValueNoise
 from pipeline.data.synth.params import LookParams
 from pipeline.data.synth.sdf import BustSDF, MeshSDF
+from pipeline.geometry.defaults import BAKE_PADDING
 from pipeline.model.head_model import HeadModel
 
 SCLERA = np.array([0.9, 0.87, 0.84], np.float32)
@@ -329,7 +330,7 @@ ATLAS_PADDING = 2  # texels between charts in xatlas' packing (``padding`` dilat
 
 
 def bake_texture(
-    vertices: np.ndarray, faces: np.ndarray, colour_fn: object, size: int = 1024, padding: int = 4
+    vertices: np.ndarray, faces: np.ndarray, colour_fn: object, size: int = 1024, padding: int = BAKE_PADDING
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unwrap a mesh with xatlas and bake a colour function into a texture.
 
