@@ -32,6 +32,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
+from pipeline.data.fit_flame import DEFAULT_ITERATIONS as FLAME_FIT_ITERATIONS
 from pipeline.errors import UserError
 from pipeline.runner.cache import file_sha256
 from pipeline.runner.stage import AVATAR, Artifact, Stage, StageContext, StageFailed, StageSettings
@@ -54,7 +55,7 @@ class FitSettings(StageSettings):
         2000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
     )
     flame_iterations: int = Field(
-        400, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
+        FLAME_FIT_ITERATIONS, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
     )
     albedo: Literal["scan", "model"] = Field(
         "scan",
