@@ -32,6 +32,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from exporters.defaults import BLENDSHAPE_WEIGHTS
 from exporters.gltf_glb import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GlbBuilder
 from exporters.gltf_morphs import (
     MorphTarget,
@@ -87,7 +88,7 @@ def export_glb(
     path: str | Path,
     *,
     lod: str = "lod0",
-    blendshape_weights: str = "split",
+    blendshape_weights: str = BLENDSHAPE_WEIGHTS,
     animation: FlameMotion | None = None,
     embed_textures: bool = False,
     min_offset: float = DEFAULT_MIN_OFFSET_M,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from exporters.defaults import BLENDSHAPE_WEIGHTS, UP_AXIS
 from exporters.shape_sets import ShapeSets
 from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M
 
@@ -24,10 +25,10 @@ def export_usd(
     asset: AvatarAsset,
     path: str | Path,
     *,
-    blendshape_weights: str = "split",
+    blendshape_weights: str = BLENDSHAPE_WEIGHTS,
     animation: FlameSequence | None = None,
     fmt: str | None = None,
-    up_axis: str = "Y",
+    up_axis: str = UP_AXIS,
     min_offset: float = DEFAULT_MIN_OFFSET_M,
     shape_sets: ShapeSets | None = None,
     albedo_jpeg_quality: int | None = None,

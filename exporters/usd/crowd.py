@@ -21,6 +21,7 @@ from pathlib import Path
 
 from pxr import Gf, Kind, Sdf, UsdGeom, Vt
 
+from exporters.defaults import UP_AXIS
 from pipeline.errors import UserError
 
 CROWD_PRIM = "Crowd"
@@ -50,7 +51,7 @@ def crowd_text(
     path: str | Path,
     placements: Sequence[Placement],
     *,
-    up_axis: str = "Y",
+    up_axis: str = UP_AXIS,
     meters_per_unit: float = 1.0,
     instanceable: bool = True,
     doc: str = "",

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, UsdUtils, Vt
 
+from exporters.defaults import BLENDSHAPE_WEIGHTS, UP_AXIS
 from exporters.mesh_clean import clean_lod, export_parts, open_reason
 from exporters.shape_sets import ShapeSets
 from exporters.sparse_shapes import DEFAULT_MIN_OFFSET_M, drop_small_offsets
@@ -176,10 +177,10 @@ def _write_textures(
 def build_stage(
     asset: AvatarAsset,
     layer_dir: Path,
-    blendshape_weights: str = "split",
+    blendshape_weights: str = BLENDSHAPE_WEIGHTS,
     animation: FlameSequence | None = None,
     file_name: str | None = None,
-    up_axis: str = "Y",
+    up_axis: str = UP_AXIS,
     min_offset: float = DEFAULT_MIN_OFFSET_M,
     shape_sets: ShapeSets | None = None,
     albedo_jpeg_quality: int | None = None,
@@ -315,10 +316,10 @@ def save_stage(stage: Usd.Stage, path: Path, fmt: str) -> Path:
 def write_asset(
     asset: AvatarAsset,
     path: Path,
-    blendshape_weights: str = "split",
+    blendshape_weights: str = BLENDSHAPE_WEIGHTS,
     animation: FlameSequence | None = None,
     fmt: str | None = None,
-    up_axis: str = "Y",
+    up_axis: str = UP_AXIS,
     min_offset: float = DEFAULT_MIN_OFFSET_M,
     shape_sets: ShapeSets | None = None,
     albedo_jpeg_quality: int | None = None,

@@ -18,6 +18,7 @@ from typing import Literal
 
 from pydantic import Field
 
+from exporters.defaults import BLENDSHAPE_WEIGHTS, UP_AXIS
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageSettings
 
 
@@ -26,13 +27,13 @@ class UsdExportSettings(StageSettings):
 
     format: Literal["usdc", "usda", "usdz"] = Field("usdc", description="USD file format of the asset.")
     blendshape_weights: Literal["split", "signed"] = Field(
-        "split",
+        BLENDSHAPE_WEIGHTS,
         description="split: each signed FLAME shape becomes _pos/_neg shapes with weights in [0, 1] "
         "(DCC-safe); "
         "signed: one shape with signed weights.",
     )
     up_axis: Literal["Y", "Z"] = Field(
-        "Y",
+        UP_AXIS,
         description="Y: the asset frame (Y up, face +Z, like glTF); Z: rotated +90 deg about X for Omniverse and "
         "Isaac Sim (points, normals, blendshapes, skeleton and animation alike). The glb stays Y up.",
     )
