@@ -75,6 +75,7 @@ from pipeline.geometry.metrics import (
 )
 from pipeline.model.fitting import FitConfig
 from pipeline.model.head_model import HeadModel
+from pipeline.stages.extract import ExtractSettings, extract_canonical
 
 if TYPE_CHECKING:
     from pipeline.data.fit_flame import FitResult as FlameFit
@@ -119,7 +120,7 @@ class FitEvalSettings:
     flame_samples: int = 20_000
     fit_points: int = 20_000
     fit: FitConfig = field(default_factory=FitConfig)
-    resolution: int = 256
+    resolution: int = ExtractSettings.model_fields["resolution"].default
     face_gate_m: float = FACE_GATE_M
     picture_size: int = 256
     limit: int | None = None
@@ -297,7 +298,6 @@ def fit_ganhead_surface(
     from pipeline.errors import WorkFailed
     from pipeline.model.fitting import fit_scan, fit_target_from_arrays
     from pipeline.model.sampling import mean_codes
-    from pipeline.stages.extract import ExtractSettings, extract_canonical
 
     t0 = time.perf_counter()
     model = trained.model
