@@ -331,10 +331,11 @@ def write_asset(
     path = Path(path)
     fmt = resolve_format(path, fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if fmt != "usdz":
-        stage = build_stage(
+
+    def build(folder: Path) -> Usd.Stage:  # the stage, its textures written under ``folder``
+        return build_stage(
             asset,
-            path.parent,
+            folder,
             blendshape_weights,
             animation,
             path.name,
@@ -344,24 +345,16 @@ def write_asset(
             albedo_jpeg_quality,
             normal_map_lods,
         )
+
+    if fmt != "usdz":
+        stage = build(path.parent)
         if not payload:
             return save_stage(stage, path, fmt)
         save_stage(stage, path.parent / payload_name(path), fmt)
         return write_interface(stage, path, payload_name(path), fmt)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
     try:
-        stage = build_stage(
-            asset,
-            staging,
-            blendshape_weights,
-            animation,
-            path.name,
-            up_axis,
-            min_offset,
-            shape_sets,
-            albedo_jpeg_quality,
-            normal_map_lods,
-        )
+        stage = build(staging)
         inner = staging / f"{path.stem}.usdc"
         if payload:
             save_stage(stage, staging / payload_name(inner), "usdc")

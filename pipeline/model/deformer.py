@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.model.broyden import broyden
+from pipeline.model.broyden import BroydenResult, broyden
 from pipeline.model.flame import FlameLayer, canonical_pose
 from pipeline.model.head_model import HeadModel
 from pipeline.model.networks import Bases, BasesNetwork, DeshapeNetwork
@@ -376,18 +376,15 @@ class Deformer(nn.Module):
         else:
             _, t_c, t_d = self._map_flat(x_init, index, sub, term)
             jac_inv = torch.bmm(t_c[:, :3, :3], _safe_inverse(t_d[:, :3, :3]))
-
-        def residual(x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
-            return self._map_flat(x, index[ids], sub, term)[0] - target[ids]
-
-        result = broyden(
-            residual,
+        result = self._broyden(
+            target,
+            sub,
+            term,
             x_init,
+            index,
             jac_inv,
-            max_steps=self.roots.max_steps if max_steps is None else max_steps,
-            cvg_thresh=self.roots.cvg_thresh if cvg_thresh is None else cvg_thresh,
-            dvg_thresh=self.roots.dvg_thresh,
-            eps=self.roots.eps,
+            self.roots.max_steps if max_steps is None else max_steps,
+            self.roots.cvg_thresh if cvg_thresh is None else cvg_thresh,
         )
         shape = (batch, n, n_init)
         return RootCandidates(
@@ -457,20 +454,34 @@ class Deformer(nn.Module):
         target = x_d.reshape(-1, 3)
         index = torch.zeros(len(target), dtype=torch.long, device=target.device)
         term = self.deshape_net.condition(sub.betas)
+        result = self._broyden(target, sub, term, x_init, index, jac_inv, max_steps, self.roots.cvg_thresh)
+        return result.x[None], result.converged[None]
+
+    def _broyden(
+        self,
+        target: torch.Tensor,
+        sub: Subject,
+        term: torch.Tensor,
+        x_init: torch.Tensor,
+        index: torch.Tensor,
+        jac_inv: torch.Tensor,
+        max_steps: int,
+        cvg_thresh: float,
+    ) -> BroydenResult:
+        """Broyden on the flat forward map: (M, 3) guesses of subject ``index`` towards (M, 3) ``target``."""
 
         def residual(x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
             return self._map_flat(x, index[ids], sub, term)[0] - target[ids]
 
-        result = broyden(
+        return broyden(
             residual,
             x_init,
             jac_inv,
             max_steps=max_steps,
-            cvg_thresh=self.roots.cvg_thresh,
+            cvg_thresh=cvg_thresh,
             dvg_thresh=self.roots.dvg_thresh,
             eps=self.roots.eps,
         )
-        return result.x[None], result.converged[None]
 
     def correspondences(
         self,
