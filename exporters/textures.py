@@ -7,26 +7,44 @@ as raw data with no sRGB, gAMA or cHRM chunk, so no tool treats them as colour; 
 declares the same (USD ``sourceColorSpace``). The albedo may be delivered as a baseline JPEG
 (`texture_suffix`; ``export.albedo_jpeg_quality``): a colour photograph-like map that JPEG stores in
 a third of the PNG's bytes; data maps stay lossless PNG.
+
+The USD and glTF exporters both ask for the same maps (flat or not, the albedo as JPEG): each
+answer is remembered by the sha256 of the source file's bytes, so a map is decoded and encoded
+once per process however many LODs, formats or avatars use it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import shutil
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
-from pipeline.atomic import atomic_path
+from pipeline.atomic import atomic_path, atomic_write_bytes
 from pipeline.errors import UserError
 
 _FORMATS = {8: oiio.UINT8, 16: oiio.UINT16}
 _PNG_FILTER_UP = 32  # libpng's PNG_FILTER_UP
+PNG_ZLIB_LEVEL = 5  # zlib's default (6) takes twice as long on a 2048² map for 2-3 % fewer bytes
 COLOR_SPACES = ("sRGB", "raw")
 _OIIO_COLOR_SPACE = {"sRGB": "sRGB", "raw": "Raw"}  # "Raw": OpenImageIO writes no colour chunks
 FLAT_TOLERANCE = 1.0 / 255.0  # a normal map whose pixels all lie this close to one value is flat
 JPEG_SUFFIXES = (".jpg", ".jpeg")
 DEFAULT_JPEG_QUALITY = 90
+_MEMO_ENTRIES = 16  # maps remembered (an avatar's LODs); a JPEG entry holds its encoded bytes
+
+_flat_memo: OrderedDict[str, bool] = OrderedDict()  # sha256 of a normal map's bytes → flat
+_jpeg_memo: OrderedDict[tuple[str, str, int], bytes] = OrderedDict()  # (source sha256, colour space, quality)
+
+
+def _remember(memo: OrderedDict, key: object, value: object) -> None:
+    memo[key] = value
+    memo.move_to_end(key)
+    while len(memo) > _MEMO_ENTRIES:
+        memo.popitem(last=False)
 
 
 def texture_suffix(role: str, albedo_jpeg_quality: int | None = None) -> str:
@@ -40,10 +58,42 @@ def texture_file_name(asset_id: str, lod: str, role: str, suffix: str = ".png") 
 
 
 def is_flat_normal_map(path: Path) -> bool:
-    """True when every pixel of the map is the same normal (within `FLAT_TOLERANCE`): it adds nothing."""
-    pixels = read_image(Path(path))
-    rgb = pixels[..., :3].reshape(-1, min(pixels.shape[-1], 3))
-    return bool(np.all(np.ptp(rgb, axis=0) <= FLAT_TOLERANCE))
+    """True when every pixel of the map is the same normal (within `FLAT_TOLERANCE`): it adds nothing.
+
+    Integer files are compared in their own codes (8-bit: within one step), floating-point ones as stored.
+    """
+    key = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    if key not in _flat_memo:
+        pixels, top = _read_native(Path(path))
+        rgb = pixels[..., :3].reshape(-1, min(pixels.shape[-1], 3))
+        tolerance = FLAT_TOLERANCE if top is None else np.round(FLAT_TOLERANCE * top)
+        # a baked map shows its spread in a sparse subset already; only a flat-looking one is read whole
+        flat = all(_spread(part) <= tolerance for part in (rgb[::4099], rgb))
+        _remember(_flat_memo, key, flat)
+    return _flat_memo[key]
+
+
+def _spread(values: np.ndarray) -> float:
+    """The largest per-channel range of (N, C) values."""
+    return float(np.max(values.max(axis=0).astype(np.float64) - values.min(axis=0))) if len(values) else 0.0
+
+
+def _read_native(path: Path) -> tuple[np.ndarray, float | None]:
+    """Pixels in the file's own integer type with its largest code (8/16-bit), else float32 and None."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise UserError(f"{path}: cannot read texture ({oiio.geterror() or 'unknown image format'})")
+    try:
+        stored = inp.spec().format
+        native = {oiio.TypeDesc(oiio.UINT8): (oiio.UINT8, 255.0), oiio.TypeDesc(oiio.UINT16): (oiio.UINT16, 65535.0)}
+        fmt, top = native.get(stored, (oiio.FLOAT, None))
+        pixels = inp.read_image(fmt)
+    finally:
+        inp.close()
+    if pixels is None:
+        raise UserError(f"{path}: cannot read texture pixels ({oiio.geterror()})")
+    pixels = np.asarray(pixels)
+    return (pixels[..., None] if pixels.ndim == 2 else pixels), top
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -78,7 +128,8 @@ def write_image(
     """Write pixels atomically (temporary name in the same folder, then rename).
 
     Args:
-        pixels: (H, W, C) float in [0, 1] (clipped for integer files), row 0 at the top.
+        pixels: (H, W, C) float in [0, 1] (clipped for integer files), or uint8 codes for an
+            8-bit file (written as they are), row 0 at the top.
         dst: target file; the extension picks the format (``.png``, ``.jpg``, ``.exr``, ``.tif`` …).
         bit_depth: 8 or 16 for integer formats; ignored for ``.exr`` (half float) and ``.jpg`` (8).
         color_space: ``sRGB`` (colour) or ``raw`` (data such as normal maps: no colour chunks).
@@ -91,15 +142,20 @@ def write_image(
     if color_space not in COLOR_SPACES:
         raise UserError(f"{dst}: color_space: expected one of {COLOR_SPACES}, got {color_space!r}")
     dst.parent.mkdir(parents=True, exist_ok=True)
-    data = np.asarray(pixels, dtype=np.float32)
+    jpeg = dst.suffix.lower() in JPEG_SUFFIXES
+    bit_depth = 8 if jpeg else bit_depth
+    codes = isinstance(pixels, np.ndarray) and pixels.dtype == np.uint8
+    if codes and (bit_depth != 8 or dst.suffix.lower() == ".exr"):
+        pixels, codes = pixels.astype(np.float32) / 255.0, False
+    data = pixels if codes else np.asarray(pixels, dtype=np.float32)
     if data.ndim == 2:
         data = data[..., None]
-    jpeg = dst.suffix.lower() in JPEG_SUFFIXES
     if jpeg:
-        bit_depth = 8
         data = data[..., :3]
     height, width, channels = data.shape
-    if dst.suffix.lower() == ".exr":
+    if codes:  # 8-bit codes, written as they are
+        fmt, buf = oiio.UINT8, np.ascontiguousarray(data)
+    elif dst.suffix.lower() == ".exr":
         fmt, buf = oiio.HALF, data
     else:
         if bit_depth not in _FORMATS:
@@ -117,6 +173,7 @@ def write_image(
             spec.attribute("compression", "zip")
         elif dst.suffix.lower() == ".png":  # the "up" filter alone: 25 % faster than adaptive, files no bigger
             spec.attribute("png:filter", _PNG_FILTER_UP)
+            spec.attribute("png:compressionLevel", PNG_ZLIB_LEVEL)
         elif jpeg:
             if not 1 <= int(jpeg_quality) <= 100:
                 raise UserError(f"{dst}: jpeg_quality: expected 1..100, got {jpeg_quality}")
@@ -184,13 +241,26 @@ def write_texture_once(
 
     The USD and glTF exporters both reference ``textures/<id>_<lod>_<role>.png``; whichever runs
     second finds the file written and keeps it, so a delivery stores each map once. A JPEG is
-    encoded again each time (deterministic bytes; JPEG's pixels are not the source's to compare).
+    encoded once per source and settings (its bytes are remembered, `_jpeg_memo`) and written
+    wherever it is asked for.
     """
     src, dst = Path(src), Path(dst)
     if dst.suffix.lower() in JPEG_SUFFIXES:
         if not src.is_file():
             raise UserError(f"{src}: texture file not found")
-        return write_image(read_image(src), dst, 8, color_space, jpeg_quality)
+        key = (hashlib.sha256(src.read_bytes()).hexdigest(), color_space, int(jpeg_quality))
+        if key not in _jpeg_memo:
+            pixels, top = _read_native(src)
+            pixels = pixels if top == 255.0 else read_image(src)  # 8-bit codes go to the encoder as they are
+            write_image(pixels, dst, 8, color_space, jpeg_quality)
+            _remember(_jpeg_memo, key, dst.read_bytes())
+            return dst
+        data = _jpeg_memo[key]
+        _remember(_jpeg_memo, key, data)
+        if not (dst.is_file() and dst.read_bytes() == data):
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(dst, data)
+        return dst
     if dst.is_file() and dst.suffix.lower() == ".png" and _has_srgb_chunk(dst) == (color_space == "sRGB"):
         if dst.read_bytes() == src.read_bytes():
             return dst

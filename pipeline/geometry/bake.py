@@ -165,22 +165,31 @@ def bake_vertex_colors(
 # ---------------------------------------------------------------------------- surface projection
 
 
-@dataclass
 class SurfaceLocator:
     """Nearest-point queries on a triangle mesh (the full-resolution source).
 
     Attributes:
         points: (V, 3) float64 vertices.
         faces: (F, 3) int64 triangles.
-        tree: libigl's axis-aligned bounding-box tree over the faces (exact closest points).
         plane: (F, 2, 3) float32 rows mapping ``q − a`` to the barycentric (v, w) of the
             projection of ``q`` into face ``(a, b, c)``'s plane.
+        tree: libigl's axis-aligned bounding-box tree over the faces (exact closest points),
+            built on first use (a surface split into groups queries only its groups' trees).
     """
 
-    points: np.ndarray
-    faces: np.ndarray
-    tree: igl.AABB
-    plane: np.ndarray
+    def __init__(self, points: np.ndarray, faces: np.ndarray, plane: np.ndarray) -> None:
+        self.points = points
+        self.faces = faces
+        self.plane = plane
+        self._tree: igl.AABB | None = None
+
+    @property
+    def tree(self) -> igl.AABB:
+        if self._tree is None:
+            self._tree = igl.AABB()
+            if len(self.faces):
+                self._tree.init(self.points, self.faces)
+        return self._tree
 
 
 def surface_locator(points: np.ndarray, faces: np.ndarray) -> SurfaceLocator:
@@ -203,10 +212,13 @@ def surface_locator(points: np.ndarray, faces: np.ndarray) -> SurfaceLocator:
     row_v = (g22 * inv)[:, None] * e1 - (g12 * inv)[:, None] * e2
     row_w = (g11 * inv)[:, None] * e2 - (g12 * inv)[:, None] * e1
     plane = np.stack([row_v, row_w], axis=1).astype(np.float32)
-    tree = igl.AABB()
-    if len(f):
-        tree.init(p, f)
-    return SurfaceLocator(p, f, tree, plane)
+    return SurfaceLocator(p, f, plane)
+
+
+def sub_locator(locator: SurfaceLocator, face_ids: np.ndarray) -> SurfaceLocator:
+    """The locator of some of a mesh's faces (same vertices; the per-face planes are the mesh's)."""
+    ids = np.asarray(face_ids, dtype=np.int64)
+    return SurfaceLocator(locator.points, np.ascontiguousarray(locator.faces[ids]), locator.plane[ids])
 
 
 @dataclass
@@ -270,7 +282,7 @@ def group_locators(locator: SurfaceLocator, source_group: np.ndarray) -> GroupLo
     out = {}
     for g in np.unique(group):
         ids = np.nonzero(group == g)[0]
-        out[int(g)] = (surface_locator(locator.points, locator.faces[ids]), ids)
+        out[int(g)] = (sub_locator(locator, ids), ids)
     return GroupLocators(group, out)
 
 

@@ -133,7 +133,7 @@ class BakeStage(Stage):
     """Bake albedo and tangent-space normal maps for every LOD from the full-resolution surface."""
 
     name = "bake"
-    version = 3
+    version = 4
     Settings = BakeSettings
     section = "bake"
     inputs = ("codes", "surface", "lods", "uvs")

@@ -32,7 +32,7 @@ class HeadStage(Stage):
     """Build an avatar from the head model: identity and skin tone from its seed, LODs, UVs, textures, rig."""
 
     name = "head"
-    version = 4
+    version = 5
     Settings = HeadSettings
     inputs = (AVATAR,)
     outputs = ("asset",)
