@@ -129,7 +129,11 @@ def texel_samples(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> TexelHits
         `TexelHits` with unique ``pixel``; barycentrics clipped to the triangle and renormalised.
     """
     hits = rasterize_uv(uvs, uv_faces, size)
-    pixel, first = np.unique(hits.pixel, return_index=True)
+    k = hits.pixel.shape[0]
+    first_hit = np.full(int(size) * int(size), k, dtype=np.int64)
+    np.minimum.at(first_hit, hits.pixel, np.arange(k, dtype=np.int64))  # the first hit of every texel
+    pixel = np.nonzero(first_hit < k)[0]
+    first = first_hit[pixel]
     bary = np.clip(hits.bary[first], 0.0, None)
     bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-30)
     return TexelHits(hits.size, pixel, hits.face[first], bary)
@@ -424,6 +428,17 @@ def lattice_interpolate(lattice: FaceLattice, values: np.ndarray, face: np.ndarr
     """
     fc = np.asarray(face, dtype=np.int64)
     br = np.asarray(bary, dtype=np.float64)
+    vals = np.asarray(values, dtype=np.float32)
+    out = np.empty((fc.shape[0], vals.shape[1]), dtype=np.float64)
+    for s in range(0, fc.shape[0], _BLOCK):  # blocks whose temporaries stay in the cache
+        out[s : s + _BLOCK] = _lattice_block(lattice, vals, fc[s : s + _BLOCK], br[s : s + _BLOCK])
+    return out
+
+
+_BLOCK = 16_384  # texels per block of per-texel arithmetic
+
+
+def _lattice_block(lattice: FaceLattice, vals: np.ndarray, fc: np.ndarray, br: np.ndarray) -> np.ndarray:
     n = lattice.n[fc]
     scale = n * (1.0 - 1e-9)  # keeps i + j ≤ n − 1 on the far edge
     ip, jp = br[:, 1] * scale, br[:, 2] * scale
@@ -437,11 +452,10 @@ def lattice_interpolate(lattice: FaceLattice, values: np.ndarray, face: np.ndarr
     w0 = np.where(lower, 1.0 - u - v, u + v - 1.0).astype(np.float32)[:, None]
     w1 = np.where(lower, u, 1.0 - v).astype(np.float32)[:, None]
     w2 = np.where(lower, v, 1.0 - u).astype(np.float32)[:, None]
-    vals = np.asarray(values, dtype=np.float32)
     out = w0 * vals[c0]
     out += w1 * vals[right]
     out += w2 * vals[base + 1]
-    return out.astype(np.float64)
+    return out
 
 
 # ------------------------------------------------------------------------------ tangent space
@@ -554,8 +568,9 @@ def dilate(
     """
     img = np.asarray(image, dtype=np.float32)
     near, (iy, ix) = dilation_source(covered, padding) if source is None else source
-    flat = img.reshape(-1, img.shape[-1])
-    out = flat[(iy * img.shape[1] + ix).reshape(-1)]  # every texel copies its source (covered: itself)
+    out = img.reshape(-1, img.shape[-1]).copy()
+    grown = np.nonzero((near & ~covered).reshape(-1))[0]  # covered texels are their own source
+    out[grown] = out[iy.reshape(-1)[grown] * img.shape[1] + ix.reshape(-1)[grown]]
     out[~near.reshape(-1)] = np.asarray(fill, dtype=np.float32)
     return out.reshape(img.shape)
 
