@@ -19,9 +19,11 @@ Per scan of a dataset folder (either layout of `pipeline.data.scans.list_dataset
    (`pipeline.model.fitting.fit_scan`: codes start from the checkpoint's mean code, β, θ, ψ are
    refined). The canonical surface is the one fit mode's assets are made from (the extract stage's
    MISE + marching cubes at ``resolution``, parts composed), deformed into the fitted pose and
-   expression by the model's learned forward skinning and mapped back by s, t. It is measured with
-   two colourings: ``ganhead``, the scan's colours projected onto it (fit mode's default
-   ``fit.albedo: scan``), and ``ganhead_t``, T's own colour (``fit.albedo: model``, the paper's).
+   expression by the model's learned forward skinning and mapped back by s, t. Three rows share the
+   fit: ``ganhead``, fit mode's asset at its defaults (the surface laid onto the scan,
+   ``fit.surface: scan``, and the scan's colours projected onto it, ``fit.albedo: scan``);
+   ``ganhead_raw``, the model's surface with the scan's colours; ``ganhead_t``, the paper's (the
+   model's surface and T's own colour).
 4. **Face region**: the head model's ``face_mask`` (plus its eyeballs) transferred to the scan by
    nearest vertex of the posed fit (a): a scan vertex is in the face region when its nearest fitted
    vertex is and lies within `FACE_GATE_M` (1 cm, model metres, times s) of it, so hair over the
@@ -33,15 +35,16 @@ Per scan of a dataset folder (either layout of `pipeline.data.scans.list_dataset
 Written to ``REPORT_DIR``:
 
 - ``report.json`` (schema ``schemas/eval_report.schema.json``): ``{"scans": [{"id", "full":
-  {"flame": M, "ganhead": M}, "face": {...}, "details", "files", "seconds"}], "mean": {"full",
-  "face", "scans", "scans_per_method"}, "skipped", "settings", "checkpoint", "head_model", "machine", ...}`` with
-  ``M = {"chamfer_x100", "fscore_005", "fscore_001", "color"}`` (``ganhead`` is null with
+  {"flame": M, "ganhead": M, "ganhead_raw": M, "ganhead_t": M}, "face": {...}, "details", "files",
+  "seconds"}], "mean": {"full", "face", "scans", "scans_per_method"}, "skipped", "settings",
+  "checkpoint", "head_model", "machine", ...}`` with
+  ``M = {"chamfer_x100", "fscore_005", "fscore_001", "color"}`` (the GANHead rows are null with
   ``--flame-only`` or when its fit failed; a value is null when undefined, e.g. colour without colours);
 - ``table.md``: the means laid out like the paper's Table 2 (methods in rows; full-avatar and
   face-region column groups), then one row per scan and method, and the definitions;
 - ``<id>/compare.png``: scan, FLAME fit, GANHead fit in colour, the face region, and error maps
   (distance to the other surface, normalised units, blue 0 → red ≥ 0.05);
-- ``<id>/{flame,ganhead,ganhead_t}_fit.ply``: the fitted surfaces with vertex colours in the
+- ``<id>/{flame,ganhead,ganhead_raw,ganhead_t}_fit.ply``: the fitted surfaces with vertex colours in the
   scan file's own frame and units (`pipeline.data.scans.Normalization.to_scan`).
 """
 
@@ -89,11 +92,13 @@ COLOR_SAMPLES = 50_000  # scan colour samples for the FLAME column's per-vertex 
 COLOR_SEED = 2  # differs from the metric seeds (0 GT, 1 prediction)
 ERROR_MAP_POINTS = 30_000  # samples of the other surface behind an error map
 ERROR_MAP_MAX = 0.05  # normalised units shown as full red (the F-score threshold)
-METHODS = ("flame", "ganhead", "ganhead_t")
+METHODS = ("flame", "ganhead", "ganhead_raw", "ganhead_t")
+GANHEAD_ROWS = METHODS[1:]
 METHOD_NAMES = {
     "flame": "FLAME-layout head model (fit alone)",
-    "ganhead": "GANHead (eq. 16 fit), scan albedo (fit mode's asset)",
-    "ganhead_t": "GANHead (eq. 16 fit), T's colour (the paper's)",
+    "ganhead": "GANHead (eq. 16 fit), wrapped onto the scan, scan albedo (fit mode's asset)",
+    "ganhead_raw": "GANHead (eq. 16 fit), the model's surface, scan albedo (fit.surface: model)",
+    "ganhead_t": "GANHead (eq. 16 fit), the model's surface and T's colour (the paper's)",
 }
 DEFORM_CHUNK = 65_536
 
@@ -272,12 +277,16 @@ def fit_ganhead_surface(
 ) -> dict[str, FittedSurface]:
     """Column (b): GANHead fitted to the scan (paper eq. 16), starting from the FLAME-layout fit.
 
-    The surface is what fit mode delivers: the extract stage's surface (`extract_canonical`, MISE
-    at ``settings.resolution``, parts composed), deformed into the fitted pose and expression by the
-    model's learned skinning. It comes with two colourings: ``"ganhead"`` the scan's colours
-    projected onto it (`pipeline.build.scan_albedo.project_scan`, fit mode's default
-    ``fit.albedo: scan``; the model's where the scan has no surface within 4 mm) and
-    ``"ganhead_t"`` T's own colour (``fit.albedo: model``, the paper's).
+    The codes are fitted once; the canonical surface is the extract stage's (`extract_canonical`,
+    MISE at ``settings.resolution``, parts composed), deformed into the fitted pose and expression
+    by the model's learned skinning. Three rows share the fit
+    (`pipeline.build.scan_likeness.fitted_likeness`, as fit mode builds its asset):
+
+    - ``"ganhead"``: fit mode's asset at its defaults: the surface laid onto the scan
+      (``fit.surface: scan``) and the scan's colours (``fit.albedo: scan``);
+    - ``"ganhead_raw"``: the model's surface as extracted (``fit.surface: model``), the scan's colours;
+    - ``"ganhead_t"``: the paper's: the model's surface and T's colour (``fit.surface`` and
+      ``fit.albedo: model``).
 
     Args:
         scan: the scan, scan model frame.
@@ -293,7 +302,8 @@ def fit_ganhead_surface(
     import torch
 
     from pipeline.build.fields import ganhead_fields
-    from pipeline.build.scan_albedo import project_scan, scan_samples
+    from pipeline.build.scan_albedo import scan_samples
+    from pipeline.build.scan_likeness import FittedPose, fitted_likeness
     from pipeline.data.prepare import HeadFit, PrepareSettings, prepare_scan
     from pipeline.errors import WorkFailed
     from pipeline.model.fitting import fit_scan, fit_target_from_arrays
@@ -307,11 +317,12 @@ def fit_ganhead_surface(
     arrays = prepare_scan(metric, HeadFit(head), PrepareSettings(points=settings.fit_points, seed=settings.seed))
     target = fit_target_from_arrays({k: np.asarray(v) for k, v in arrays.items()}, model.frame, str(scan.source))
     result = fit_scan(model, target, mean_codes(trained.code_stats), settings.fit)
+    fit_s = time.perf_counter() - t0
     betas = result.betas[0].numpy().astype(np.float64)
-    expression, pose = result.expression[0].numpy(), result.pose[0].numpy()
+    pose = FittedPose(betas, result.expression[0].numpy(), result.pose[0].numpy())
     codes = result.codes
+    subject = model.subject(result.betas, result.expression, result.pose)
     with torch.no_grad():
-        # the fit mode's asset surface: the extract stage's MISE + marching cubes and parts
         fields = ganhead_fields(
             model, codes.z_shape[0].numpy(), codes.z_detail[0].numpy(), codes.z_color[0].numpy(), betas, DEFORM_CHUNK
         )
@@ -320,32 +331,41 @@ def fit_ganhead_surface(
         surface = extract_canonical(fields, extract, DEFORM_CHUNK)
         if surface.faces.shape[0] == 0:
             raise WorkFailed("ganhead eval fit: the fitted occupancy has no surface inside the extraction grid")
-        model_rgb, normal = fields.surface(surface.points)
-        scan_rgb, _, scan_share = project_scan(
-            model, betas, expression, pose, surface.points, model_rgb, normal, scan_samples(metric, seed=settings.seed)
-        )
-        subject = model.subject(result.betas, result.expression, result.pose)
-        x_c = torch.from_numpy(np.ascontiguousarray(surface.points, np.float32))
-        parts = [
-            model.deformer.deform(x_c[None, k : k + DEFORM_CHUNK], subject)[0] for k in range(0, len(x_c), DEFORM_CHUNK)
-        ]
-        x_d = torch.cat(parts).numpy().astype(np.float64)
-    rgb = {"scan": scan_rgb, "model": model_rgb}
-    albedo = {k: np.round(np.clip(v, 0.0, 1.0) * 255).astype(np.uint8) for k, v in rgb.items()}
-    verts, faces, keep = _finite_part(s * model.frame.to_metres(x_d) + t, surface.faces)
-    info = {
-        "before": {k: _round(v) for k, v in result.before.items()},
-        "after": {k: _round(v) for k, v in result.after.items()},
-        "resolution": settings.resolution,
-        "vertices": int(len(verts)),
-        "parts": list(surface.part_names),
-        "scan_albedo_fraction": round(scan_share, 4),
-        "seconds": round(time.perf_counter() - t0, 3),
-    }
-    return {
-        "ganhead": FittedSurface(verts, faces, albedo["scan"][keep], info),
-        "ganhead_t": FittedSurface(verts, faces, albedo["model"][keep], info),
-    }
+        samples = scan_samples(metric, seed=settings.seed)
+        t1 = time.perf_counter()
+        wrapped = fitted_likeness(model, pose, surface, fields, samples, wrap=True, albedo=True)
+        wrap_s = time.perf_counter() - t1
+        raw = fitted_likeness(model, pose, surface, fields, samples, wrap=False, albedo=True)
+
+        def posed(points: np.ndarray) -> np.ndarray:
+            x_c = torch.from_numpy(np.ascontiguousarray(points, np.float32))
+            chunks = [model.deformer.deform(x_c[None, k : k + DEFORM_CHUNK], subject)[0]
+                      for k in range(0, len(x_c), DEFORM_CHUNK)]  # fmt: skip
+            return s * model.frame.to_metres(torch.cat(chunks).numpy().astype(np.float64)) + t
+
+        out: dict[str, FittedSurface] = {}
+        info = {
+            "before": {k: _round(v) for k, v in result.before.items()},
+            "after": {k: _round(v) for k, v in result.after.items()},
+            "resolution": settings.resolution,
+            "parts": list(surface.part_names),
+        }
+        for keys, likeness in ((("ganhead",), wrapped), (("ganhead_raw", "ganhead_t"), raw)):
+            verts, faces, keep = _finite_part(posed(likeness.surface.points), likeness.surface.faces)
+            facts = {**info, **likeness.facts, "vertices": int(len(verts))}
+            for key in keys:
+                rgb = likeness.model_color if key == "ganhead_t" else likeness.color
+                albedo = np.round(np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)[keep]
+                out[key] = FittedSurface(
+                    verts, faces, albedo, {**facts, "albedo": "model"} if key == "ganhead_t" else facts
+                )
+    for fit in out.values():
+        fit.info["seconds"] = {
+            "fit": round(fit_s, 3),
+            "wrap": round(wrap_s, 3),
+            "total": round(time.perf_counter() - t0, 3),
+        }
+    return out
 
 
 def _finite_part(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -413,10 +433,10 @@ def compare_picture(
 ) -> np.ndarray:
     """The side-by-side picture of one scan: (H, W, 3) uint8.
 
-    Row 1: scan, FLAME fit, GANHead fit with the scan's albedo and with T's colour, the face region
-    on the scan. Row 2: the scan
-    coloured by its distance to the FLAME fit, each fit coloured by its distance to the scan, the
-    scan coloured by its distance to the GANHead fit (normalised units, blue 0 → red ≥ 0.05; grey
+    Row 1: scan, FLAME fit, the three GANHead rows (wrapped with the scan's albedo, the model's
+    surface with the scan's albedo, with T's colour), the face region on the scan. Row 2, for the
+    FLAME fit, the wrapped and the model's surface: the scan coloured by its distance to the fit,
+    and the fit coloured by its distance to the scan (normalised units, blue 0 → red ≥ 0.05; grey
     below the crop plane). A missing fit leaves a blank tile.
     """
     from pipeline.geometry.metrics import crop_plane
@@ -450,7 +470,8 @@ def compare_picture(
         top.append(blank)
         labels.append("no face region")
     bottom = []
-    for key, scan_side in (("flame", True), ("flame", False), ("ganhead", False), ("ganhead", True)):
+    pairs = [(key, side) for key in ("flame", "ganhead", "ganhead_raw") for side in (True, False)]
+    for key, scan_side in pairs:  # ganhead_t shares ganhead_raw's geometry: its error maps are the same
         fit = fits.get(key)
         if fit is None:
             bottom.append(blank)
@@ -461,8 +482,6 @@ def compare_picture(
         bottom.append(img)
         what = f"scan to {key}" if scan_side else f"{key} to scan"
         labels.append(f"{what}: mean {mean:.4f}")
-    bottom.append(blank)  # ganhead_t shares ganhead's geometry: its error maps are the same
-    labels.append("ganhead_t: same geometry")
     return contact_sheet(top + bottom, labels, columns=len(top), title=title)
 
 
@@ -522,9 +541,9 @@ def evaluate_scan(
             fits.update(fit_ganhead_surface(scan, flame_fit, head, trained, settings))
         except (ScanError, WorkFailed) as err:
             errors["ganhead"] = err.line if isinstance(err, ScanError) else err.message
-            fits["ganhead"] = fits["ganhead_t"] = None
+            fits.update(dict.fromkeys(GANHEAD_ROWS))
     else:
-        fits["ganhead"] = fits["ganhead_t"] = None
+        fits.update(dict.fromkeys(GANHEAD_ROWS))
         errors["ganhead"] = "not run (--flame-only)"
     metrics: dict[str, RegionMetrics | None] = {}
     files: dict[str, str] = {}

@@ -307,10 +307,14 @@ class Deformer(nn.Module):
 
     def jacobian(self, x_c: torch.Tensor, subject: Subject) -> torch.Tensor:
         """(B, N, 3) x_c → (B, N, 3, 3) ∂x_d/∂x_c (row k = gradient of x_d[k]); no graph kept."""
+        return self.deform_with_jacobian(x_c, subject)[1]
+
+    def deform_with_jacobian(self, x_c: torch.Tensor, subject: Subject) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3) x_c → the deformed points (B, N, 3) and ∂x_d/∂x_c (B, N, 3, 3); no graph kept."""
         flat, index = _flat(x_c)
         term = self.deshape_net.condition(subject.betas.detach()).detach()
-        jac = self._jacobian_flat(flat, index, subject.detached(), term)[1]
-        return jac.reshape(*x_c.shape, 3)
+        y, jac = self._jacobian_flat(flat, index, subject.detached(), term)
+        return y.detach().reshape(x_c.shape), jac.reshape(*x_c.shape, 3)
 
     def deform_normals(self, normals: torch.Tensor, weights: torch.Tensor, subject: Subject) -> torch.Tensor:
         """Skin canonical normals: n_d ∝ (R_d R_c⁻¹)⁻ᵀ n with blended rotations R = Σ W_j A_j[:3, :3].

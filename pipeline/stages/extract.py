@@ -127,7 +127,7 @@ class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 4
+    version = 5
     Settings = ExtractSettings
     section = "extract"
     inputs = ("codes",)
@@ -136,6 +136,8 @@ class ExtractStage(Stage):
     def run(self, inputs: Mapping[str, Artifact], settings: ExtractSettings, ctx: StageContext) -> dict[str, dict]:
         import numpy as np
 
+        from pipeline.build.scan_albedo import ScanSamples
+        from pipeline.build.scan_likeness import FittedPose, fitted_likeness
         from pipeline.geometry.attributes import limit_deviation, vertex_normals
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, one_torch_thread, save_surface
 
@@ -145,23 +147,21 @@ class ExtractStage(Stage):
             surface = extract_canonical(fields, settings, CHUNK)
             if surface.faces.shape[0] == 0:
                 raise StageFailed("the occupancy has no surface inside the extraction grid")
-            color, normal = fields.surface(surface.points)
-            scan_share = None
-            if "scan_points" in extra:  # fit mode, fit.albedo: scan
-                from pipeline.build.scan_albedo import ScanSamples, project_scan
-
+            samples, pose = None, None
+            if "scan_points" in extra:  # fit mode with fit.surface or fit.albedo: scan
                 samples = ScanSamples(extra["scan_points"], extra["scan_colors"], extra["scan_normals"])
-                trained = ctx.resource("ganhead")
-                color, normal, scan_share = project_scan(
-                    trained.model,
-                    codes.betas,
-                    extra["expression"],
-                    extra["pose"],
-                    surface.points,
-                    color,
-                    normal,
-                    samples,
-                )
+                pose = FittedPose(codes.betas, extra["expression"], extra["pose"])
+            info = codes.info or {}
+            likeness = fitted_likeness(
+                ctx.resource("ganhead").model if samples is not None else None,
+                pose,
+                surface,
+                fields,
+                samples,
+                wrap=info.get("surface") == "scan",
+                albedo=info.get("albedo") == "scan",
+            )
+        surface, color, normal = likeness.surface, likeness.color, likeness.normal
         normal = limit_deviation(normal, vertex_normals(surface.points, surface.faces), settings.detail_normal_max_deg)
         grid = surface.grid
         facts = {
@@ -169,10 +169,8 @@ class ExtractStage(Stage):
             "part_names": list(surface.part_names),
             "grid": {"origin": list(grid.origin), "side": grid.side, "resolution": grid.resolution},
             "spacing": grid.spacing,
-            "albedo": "model" if scan_share is None else "scan",
+            **likeness.facts,
         }
-        if scan_share is not None:
-            facts["scan_albedo_fraction"] = round(scan_share, 4)
         arrays = {
             "points": surface.points.astype(np.float32),
             "faces": surface.faces.astype(np.int32),

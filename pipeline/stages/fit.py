@@ -13,6 +13,9 @@ Per scan (one avatar each, `find_scans` lists them from ``source.scans``):
 3. **GANHead fit** (`pipeline.model.fitting.fit_scan`): the networks frozen, the codes start
    from the checkpoint's mean code and β, θ, ψ from the FLAME-layout fit; ``fit.steps`` geometry
    steps then ``fit.appearance_steps`` appearance steps, ``fit.batch`` samples per step.
+4. **Scan samples** (``fit.surface`` or ``fit.albedo`` ``scan``): dense colour and normal samples of
+   the scan, so the extract stage can lay the surface onto the scan and take its colours
+   (`pipeline.build.scan_likeness`).
 
 The ``codes`` artifact holds the fitted codes, β, ψ and θ and the losses before and after. A
 scan that cannot be read or prepared (`pipeline.data.scans.ScanError`) stops its avatar with the
@@ -56,6 +59,11 @@ class FitSettings(StageSettings):
     )
     flame_iterations: int = Field(
         FLAME_FIT_ITERATIONS, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
+    )
+    surface: Literal["scan", "model"] = Field(
+        "scan",
+        description="Where a fitted avatar's skin, hair and clothing shape come from: the model's surface laid onto "
+        "the scan wherever the scan is within 8 mm (scan) or the model's surface as it is (model, the paper's).",
     )
     albedo: Literal["scan", "model"] = Field(
         "scan",
@@ -231,7 +239,7 @@ class FitStage(Stage):
     """Fit GANHead's codes (and β, θ, ψ) to the avatar's scan, fitting FLAME first when it has no parameters."""
 
     name = "fit"
-    version = 3
+    version = 4
     Settings = FitSettings
     section = "fit"
     inputs = (AVATAR,)
@@ -301,11 +309,12 @@ class FitStage(Stage):
             "after": {k: _finite(v) for k, v in sorted(result.after.items())},
         }
         extra = {"expression": result.expression[0].numpy(), "pose": result.pose[0].numpy()}
-        if settings.albedo == "scan":  # the extract stage projects the scan's colours onto the avatar
+        if "scan" in (settings.albedo, settings.surface):  # the extract stage wraps and colours from the scan
             from pipeline.build.scan_albedo import scan_samples
 
             samples = scan_samples(scan, seed=seed)
             extra.update(scan_points=samples.points, scan_colors=samples.colors, scan_normals=samples.normals)
         facts["albedo"] = settings.albedo
+        facts["surface"] = settings.surface
         save_codes(folder, codes, extra, facts)
         return {"codes": facts}

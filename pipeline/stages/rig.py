@@ -81,7 +81,7 @@ class RigStage(Stage):
     """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
 
     name = "rig"
-    version = 3
+    version = 4
     Settings = RigSettings
     inputs = ("codes", "surface", "lods", "uvs", "textures")
     outputs = ("asset",)
@@ -123,9 +123,10 @@ class RigStage(Stage):
             if isinstance(recorded.get("scan"), str) and recorded["scan"]:
                 extra["scan"] = recorded["scan"]
         surface = inputs["surface"].meta
-        skip = ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction")
+        skip = ("part_names", "grid", "spacing", "albedo", "scan_albedo_fraction", "surface")
         build = {k: v for k, v in surface.items() if k not in skip}
         extra["albedo"] = surface.get("albedo", "model")
+        extra["surface"] = surface.get("surface", "model")
         build["lods"] = [{k: v for k, v in f.items() if k != "files"} for f in baked]
         metadata = {
             **asset_metadata(fields.betas, [level.budget for level in lods], meshes, extra),

@@ -96,17 +96,22 @@ def test_eval_fit_writes_a_valid_report_table_pictures_and_plys(tmp_path, scans,
     assert doc["mean"]["scans"] == 2 and doc["checkpoint"]["path"] == str(checkpoint)
     for rec in doc["scans"]:
         for region in ("full", "face"):
-            for method in ("flame", "ganhead", "ganhead_t"):
+            for method in ("flame", "ganhead", "ganhead_raw", "ganhead_t"):
                 m = rec[region][method]
                 assert set(m) == {"chamfer_x100", "fscore_005", "fscore_001", "color"}
                 assert m["chamfer_x100"] > 0 and 0 <= m["fscore_005"] <= 100 and 0 <= m["color"] <= 1
-            # one fitted surface, two colourings: the scan's albedo (fit mode's asset) and T's
-            scan_albedo, model_colour = rec[region]["ganhead"], rec[region]["ganhead_t"]
+            # the model's surface measured with two colourings: the scan's albedo and T's (the paper's)
+            scan_albedo, model_colour = rec[region]["ganhead_raw"], rec[region]["ganhead_t"]
             assert scan_albedo["chamfer_x100"] == model_colour["chamfer_x100"]
         # where the fitted surface lies within 4 mm of the scan it takes the scan's own colours (a
-        # 2-step fit of a tiny model at 24³ reaches about 2 % of its vertices), closer than T's
-        assert 0.0 < rec["fits"]["ganhead"]["scan_albedo_fraction"] <= 1.0
-        assert rec["full"]["ganhead"]["color"] < rec["full"]["ganhead_t"]["color"]
+        # 2-step fit of a tiny model at 24³ reaches a few % of its vertices), closer than T's
+        assert 0.0 < rec["fits"]["ganhead_raw"]["scan_albedo_fraction"] <= 1.0
+        assert rec["full"]["ganhead_raw"]["color"] < rec["full"]["ganhead_t"]["color"]
+        # fit mode's asset is the model's surface laid onto the scan: it moved, and it is closer
+        wrap = rec["fits"]["ganhead"]["wrap"]
+        assert rec["fits"]["ganhead"]["surface"] == "scan" and wrap["moved_fraction"] > 0.0
+        assert rec["full"]["ganhead"]["chamfer_x100"] < rec["full"]["ganhead_raw"]["chamfer_x100"]
+        assert rec["fits"]["ganhead"]["scan_albedo_fraction"] > rec["fits"]["ganhead_raw"]["scan_albedo_fraction"]
         # the FLAME-layout fit lands on the scan's face even with 20 steps: frames and units agree
         assert rec["face"]["flame"]["fscore_005"] > 80.0
         assert rec["face"]["flame"]["chamfer_x100"] < rec["full"]["flame"]["chamfer_x100"]
@@ -116,13 +121,14 @@ def test_eval_fit_writes_a_valid_report_table_pictures_and_plys(tmp_path, scans,
         assert rec["face_region"]["scan_vertices"] > 0
     table = (out / "table.md").read_text(encoding="utf-8")
     assert "| FLAME-layout head model (fit alone) |" in table
-    assert "| GANHead (eq. 16 fit), scan albedo (fit mode's asset) |" in table
+    assert "| GANHead (eq. 16 fit), wrapped onto the scan, scan albedo (fit mode's asset) |" in table
+    assert "| 002_01 | ganhead_raw |" in table
     assert "Full: Chamfer ×10² ↓" in table and "Face: F@0.05 ↑" in table and "| 002_01 | ganhead |" in table
     for scan_id, unit in (("001_01", 1.0), ("002_01", 100.0)):
         with Image.open(out / scan_id / "compare.png") as img:
             assert img.size[0] > 4 * 96 and img.size[1] > 2 * 96
         raw = np.asarray(trimesh.load(scans / scan_id / f"{scan_id}.ply", process=False).vertices)
-        for name in ("flame_fit.ply", "ganhead_fit.ply", "ganhead_t_fit.ply"):
+        for name in ("flame_fit.ply", "ganhead_fit.ply", "ganhead_raw_fit.ply", "ganhead_t_fit.ply"):
             fitted = trimesh.load(out / scan_id / name, process=False)
             assert len(fitted.vertices) and fitted.visual.vertex_colors.shape[0] == len(fitted.vertices)
         # the FLAME fit is written in the scan file's frame and units: it lies on the raw scan

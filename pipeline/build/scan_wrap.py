@@ -1,0 +1,202 @@
+"""Fit mode keeps the scan's shape: the extracted surface laid onto the scan where it is near.
+
+The fitted codes give a surface that is close to the scan but smoother (the model's capacity:
+on held-out scans its face Chamfer is about 1.3× a FLAME-layout fit's). Studios fitting a scan
+want the scan's own face, so after extraction the canonical skin, hair and clothing vertices are
+moved onto the scan, the way a template is wrapped onto a scan in a registration tool:
+
+1. the canonical vertices are posed into the scan's pose by the model's own learned skinning (D, C
+   and the FLAME bones at the fitted β, ψ, θ), with the Jacobian ∂x_d/∂x_c of that map;
+2. each posed vertex finds the scan's surface around it (`WRAP_NEIGHBOURS` nearest of the dense
+   samples the fit stage keeps; their weighted centroid and normal give a local plane) and its
+   offset along the plane's normal, so vertices move across the surface, never along it;
+3. an offset counts only where the scan is near (full weight within `WRAP_FULL_M`, none beyond
+   `WRAP_REACH_M`: what the scan does not show, such as the inside of the mouth, stays the
+   model's), where the scan faces the same way as the vertex (`WRAP_MIN_COS`: no snapping across
+   the lips or onto the other side of an ear), and away from the explicit eyeballs (the lids the
+   parts composer laid onto them keep resting there: no weight within `EYE_KEEP_M` of a sphere,
+   full beyond `EYE_FREE_M`); eyeball vertices never move;
+4. the weighted offsets are smoothed over the mesh (`WRAP_SMOOTH` rounds of neighbour averaging,
+   so the surface keeps the model's triangle quality and the moved region blends into the rest),
+   turned back into the canonical space by the inverse Jacobian, and applied; a face that
+   would turn over (its normal by more than `MAX_TURN_DEG`) keeps its corners where they were.
+
+Each pass (`WRAP_PASSES`) starts from the last one's surface, so the smoothed offsets add up. Skeleton, skin weights and
+blendshapes still come from the learned bases, evaluated at the moved vertices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.build.scan_albedo import ScanSamples
+from pipeline.geometry.attributes import vertex_normals
+from pipeline.geometry.extract import Surface
+
+WRAP_REACH_M = 0.008
+WRAP_FULL_M = 0.004
+WRAP_MIN_COS = 0.5
+WRAP_NEIGHBOURS = 8
+WRAP_SMOOTH = 3
+WRAP_PASSES = 4
+EYE_KEEP_M = 0.002
+EYE_FREE_M = 0.006
+MAX_TURN_DEG = 90.0
+CHUNK = 65_536
+
+
+@dataclass
+class WrapReport:
+    """What the wrap did (the extract stage's facts).
+
+    Attributes:
+        moved_fraction: share of the surface's vertices that moved by more than 0.1 mm.
+        mean_mm, p95_mm, max_mm: displacement of the moved vertices (canonical space), millimetres.
+        held_faces: faces whose corners were held back because the face would have turned over.
+    """
+
+    moved_fraction: float
+    mean_mm: float
+    p95_mm: float
+    max_mm: float
+    held_faces: int
+
+    def facts(self) -> dict[str, float | int]:
+        """The JSON form."""
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+def _posed(model: object, x_c: torch.Tensor, subject: object) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) canonical model-frame points → posed points (metres) and (V, 3, 3) ∂x_d/∂x_c."""
+    gm = model
+    posed, jac = [], []
+    for s in range(0, len(x_c), CHUNK):
+        chunk = x_c[s : s + CHUNK][None]
+        x_d, j = gm.deformer.deform_with_jacobian(chunk, subject)  # type: ignore[attr-defined]
+        posed.append(x_d[0])
+        jac.append(j[0])
+    posed_m = np.asarray(gm.frame.to_metres(torch.cat(posed).double().numpy()))  # type: ignore[attr-defined]
+    return posed_m, torch.cat(jac).double().numpy()
+
+
+def _neighbour_average(faces: np.ndarray, n_points: int):  # noqa: ANN202 - a scipy sparse matrix
+    """The row-normalised (vertex + its ring) averaging operator of a triangle mesh."""
+    from scipy import sparse
+
+    f = np.asarray(faces, np.int64)
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0], np.arange(n_points)])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2], np.arange(n_points)])
+    adj = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_points, n_points))
+    adj.data[:] = 1.0  # repeated edges count once
+    degree = np.asarray(adj.sum(axis=1)).ravel()
+    return sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adj
+
+
+def _ramp(x: np.ndarray, zero_at: float, one_at: float) -> np.ndarray:
+    return np.clip((x - zero_at) / (one_at - zero_at), 0.0, 1.0)
+
+
+def _face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = points[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+
+@torch.no_grad()
+def wrap_to_scan(
+    model: object,
+    betas: np.ndarray,
+    expression: np.ndarray,
+    pose: np.ndarray,
+    surface: Surface,
+    samples: ScanSamples,
+    eyeballs: list | None = None,
+) -> tuple[Surface, WrapReport]:
+    """The canonical surface with its skin, hair and clothing laid onto the scan (module docstring).
+
+    Args:
+        model: the `GANHead`.
+        betas, expression, pose: the fitted (100,), (50,), (15,) FLAME parameters.
+        surface: the composed canonical surface (model frame, canonical-with-β space).
+        samples: the scan's surface samples in its own pose (metres, `scan_albedo.scan_samples`).
+        eyeballs: the explicit `pipeline.build.fields.Eyeball` s (model frame); their faces' vertices
+            stay put and the lids around them are held.
+
+    Returns:
+        (the surface with moved points, same faces and parts; what moved).
+    """
+    from scipy.spatial import cKDTree
+
+    gm = model
+    scale = float(gm.frame.scale)  # type: ignore[attr-defined]
+    points = np.asarray(surface.points, np.float64).copy()
+    faces = np.asarray(surface.faces, np.int64)
+    names = surface.part_names
+    eye_ids = [i for i, n in enumerate(names) if n.endswith("_eye")]
+    movable = np.zeros(len(points), bool)
+    movable[faces[~np.isin(surface.part_ids, eye_ids)].ravel()] = True
+    movable[faces[np.isin(surface.part_ids, eye_ids)].ravel()] = False
+    eye_weight = np.ones(len(points))
+    for eye in eyeballs or []:
+        gap_m = (np.linalg.norm(points - eye.centre, axis=1) - eye.radius) / scale
+        eye_weight = np.minimum(eye_weight, _ramp(gap_m, EYE_KEEP_M, EYE_FREE_M))
+    base = movable * eye_weight
+    average = _neighbour_average(faces, len(points))
+    tree = cKDTree(np.asarray(samples.points, np.float64))
+    scan_normals = np.asarray(samples.normals, np.float64)
+    subject = gm.subject(  # type: ignore[attr-defined]
+        torch.as_tensor(betas, dtype=torch.float32)[None],
+        torch.as_tensor(expression, dtype=torch.float32)[None],
+        torch.as_tensor(pose, dtype=torch.float32)[None],
+    )
+    start = points.copy()
+    held_total = 0
+    max_cos = math.cos(math.radians(MAX_TURN_DEG))
+    for _ in range(WRAP_PASSES):
+        idx = np.nonzero(base > 0)[0]
+        if len(idx) == 0:
+            break
+        x_c = torch.as_tensor(points[idx].astype(np.float32))
+        posed_m, jac = _posed(gm, x_c, subject)
+        n_c = vertex_normals(points, faces, dtype=np.float64)[idx]
+        n_d = np.linalg.solve(np.transpose(jac, (0, 2, 1)), n_c[:, :, None])[:, :, 0]  # J⁻ᵀ n
+        n_d /= np.maximum(np.linalg.norm(n_d, axis=1, keepdims=True), 1e-12)
+        dist, nb = tree.query(posed_m, k=WRAP_NEIGHBOURS, workers=-1)
+        w = 1.0 / np.maximum(dist, 1e-5)
+        w /= w.sum(axis=1, keepdims=True)
+        centre = np.einsum("nk,nkc->nc", w, np.asarray(samples.points, np.float64)[nb])
+        normal = np.einsum("nk,nkc->nc", w, scan_normals[nb])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        offset_m = np.einsum("nc,nc->n", centre - posed_m, normal)[:, None] * normal
+        weight = base[idx] * (1.0 - _ramp(dist[:, 0], WRAP_FULL_M, WRAP_REACH_M))
+        weight *= np.einsum("nc,nc->n", normal, n_d) > WRAP_MIN_COS
+        delta_d = np.zeros((len(points), 3))
+        delta_d[idx] = weight[:, None] * offset_m * scale  # model units, posed space
+        for _ in range(WRAP_SMOOTH):
+            delta_d = average @ delta_d
+        delta_d *= base[:, None]  # smoothing must not carry offsets onto the eyeballs or the lids on them
+        delta_c = np.zeros_like(delta_d)
+        delta_c[idx] = np.linalg.solve(jac, delta_d[idx][:, :, None])[:, :, 0]
+        before = _face_normals(points, faces)
+        for _ in range(4):  # hold back the corners of faces that would turn over
+            turned = np.einsum("fc,fc->f", _face_normals(points + delta_c, faces), before) < max_cos
+            if not turned.any():
+                break
+            held_total += int(turned.sum())
+            delta_c[faces[turned].ravel()] = 0.0
+        points += delta_c
+    moved = np.linalg.norm(points - start, axis=1) / scale * 1000.0
+    hit = moved > 0.1
+    report = WrapReport(
+        moved_fraction=float(hit.mean()) if len(points) else 0.0,
+        mean_mm=float(moved[hit].mean()) if hit.any() else 0.0,
+        p95_mm=float(np.percentile(moved[hit], 95)) if hit.any() else 0.0,
+        max_mm=float(moved.max()) if len(points) else 0.0,
+        held_faces=held_total,
+    )
+    return dataclasses.replace(surface, points=points.astype(np.float32)), report
