@@ -17,6 +17,7 @@ part keeps its faces. Frame and units are the asset's (metres, bind pose).
 from __future__ import annotations
 
 import dataclasses
+import weakref
 
 import numpy as np
 
@@ -134,8 +135,26 @@ def _unique_uvs(uvs: np.ndarray, uv_faces: np.ndarray) -> tuple[np.ndarray, np.n
     return unique[order], rank[inverse.reshape(-1)].reshape(-1, 3).astype(np.int32)
 
 
+# LOD → its cleaned copy while the LOD lives: the USD and the glTF exporter both clean the same
+# LODs of an asset (LODs are not changed in place once made)
+_cleaned: dict[int, tuple[weakref.ref, LodMesh]] = {}
+
+
 def clean_lod(lod: LodMesh) -> LodMesh:
-    """A copy of ``lod`` without zero-area faces, non-manifold edges or vertices, unused points or repeated UVs."""
+    """A copy of ``lod`` without zero-area faces, non-manifold edges or vertices, unused points or repeated UVs.
+
+    Computed once per LOD object (`_cleaned`); the same LOD asked for again gets the same copy.
+    """
+    key = id(lod)
+    known = _cleaned.get(key)
+    if known is not None and known[0]() is lod:
+        return known[1]
+    cleaned = _clean(lod)
+    _cleaned[key] = (weakref.ref(lod, lambda _ref, key=key: _cleaned.pop(key, None)), cleaned)
+    return cleaned
+
+
+def _clean(lod: LodMesh) -> LodMesh:
     points = np.asarray(lod.points, np.float32)
     labels, names = _face_part_labels(lod)
     faces = _weld(points, np.asarray(lod.faces, np.int64))

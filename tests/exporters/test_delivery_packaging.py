@@ -99,6 +99,16 @@ def test_clean_lod_removes_what_validators_flag_and_keeps_the_rig(asset):
         np.testing.assert_array_equal(before.dense(original.n_points), after.dense(clean.n_points))
 
 
+def test_a_lod_is_cleaned_once_for_both_formats_and_a_copy_on_its_own(asset):
+    broken = _broken_lod(asset.lods[0])
+    first = clean_lod(broken)
+    assert clean_lod(broken) is first  # the USD and the glTF exporter share one cleaning
+    copy = dataclasses.replace(broken)  # another LOD object (e.g. a changed copy) is cleaned on its own
+    again = clean_lod(copy)
+    assert again is not first
+    np.testing.assert_array_equal(again.faces, first.faces)
+
+
 def test_a_bowtie_point_is_split_into_one_point_per_fan():
     # two triangles touching at point 0 only
     points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], np.float32)
