@@ -186,11 +186,14 @@ def _nearest_collapsed(src: np.ndarray, lod: np.ndarray, collapse_map: np.ndarra
     ids = np.nonzero(valid)[0]
     target = collapse_map[ids]
     dist = np.linalg.norm(src[ids].astype(np.float64) - lod[target].astype(np.float64), axis=1)
-    order = np.lexsort((dist, target))
-    first = np.ones(order.shape[0], dtype=bool)
-    first[1:] = target[order][1:] != target[order][:-1]
+    best = np.full(n_lod, np.inf)
+    np.minimum.at(best, target, dist)
+    closest = np.nonzero(dist == best[target])[0]  # ties: the first source vertex
+    first = np.full(n_lod, closest.shape[0], dtype=np.int64)
+    np.minimum.at(first, target[closest], np.arange(closest.shape[0], dtype=np.int64))
     out = np.full(n_lod, -1, dtype=np.int64)
-    out[target[order][first]] = ids[order][first]
+    reached = first < closest.shape[0]
+    out[reached] = ids[closest[first[reached]]]
     missing = np.nonzero(out < 0)[0]
     if missing.size:
         _, nearest = cKDTree(src).query(lod[missing])
@@ -241,7 +244,7 @@ def simplify_parts(
         sel = np.isin(parts, group)
         if not sel.any():
             continue
-        used = np.unique(f[sel].reshape(-1))
+        used = _used_points(f[sel], p.shape[0])
         sub_p, sub_f = compact(p, f[sel])
         lod_p, lod_f, sub_map = simplify_mesh(sub_p, sub_f, target)
         mapping[used] = sub_map + offset
@@ -267,6 +270,13 @@ def simplify_parts(
     )
 
 
+def _used_points(faces: np.ndarray, n_points: int) -> np.ndarray:
+    """(K,) int64 ascending ids of the points ``faces`` use (``np.unique`` of them, without a sort)."""
+    mark = np.zeros(n_points, dtype=bool)
+    mark[np.asarray(faces, dtype=np.int64).reshape(-1)] = True
+    return np.nonzero(mark)[0]
+
+
 def _vertex_sharing_groups(faces: np.ndarray, parts: np.ndarray, n_parts: int, n_points: int) -> list[list[int]]:
     """Parts grouped by shared vertices (skin, hair and clothing of one shell together; each eyeball alone)."""
     owner = np.full(n_points, -1, np.int64)
@@ -279,7 +289,7 @@ def _vertex_sharing_groups(faces: np.ndarray, parts: np.ndarray, n_parts: int, n
         return a
 
     for k in range(n_parts):
-        verts = np.unique(faces[parts == k].reshape(-1))
+        verts = _used_points(faces[parts == k], n_points)
         if verts.size == 0:
             continue
         for other in np.unique(owner[verts]):
