@@ -17,6 +17,7 @@ normals from the template, bases from FLAME's own skin weights, expression and p
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -116,6 +117,28 @@ def _as_betas(betas: np.ndarray | None) -> np.ndarray:
     return np.pad(beta, (0, 100 - beta.shape[0]))
 
 
+_VOLUMES: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # the last few avatars' feature volumes
+_VOLUMES_KEPT = 2
+
+
+def _feature_volume(model: GANHead, z_shape: torch.Tensor) -> torch.Tensor:
+    """G's feature volume of ``z_shape``, computed once per process for the stages of one avatar.
+
+    The extract, bake and rig stages each build the avatar's fields; the volume (a 3-D
+    convolution stack, about a third of a second) is remembered by the model, its generator's
+    weights (storage and in-place version), the code and the thread count.
+    """
+    weights = tuple((p.data_ptr(), p._version) for p in model.generator.parameters())
+    code = (z_shape.dtype, tuple(z_shape.shape), z_shape.cpu().numpy().tobytes())
+    key = (id(model), weights, code, torch.get_num_threads())
+    if key not in _VOLUMES:
+        _VOLUMES[key] = model.feature_volume(z_shape)
+        while len(_VOLUMES) > _VOLUMES_KEPT:
+            _VOLUMES.popitem(last=False)
+    _VOLUMES.move_to_end(key)
+    return _VOLUMES[key]
+
+
 class GanheadFields:
     """Callables of one avatar of a `GANHead` (evaluated without autograd, in chunks).
 
@@ -150,7 +173,7 @@ class GanheadFields:
         self.beta_t = tensor(self.betas)
         self._folded: _FoldedNets | None = None
         with torch.no_grad():
-            self.volume = model.feature_volume(self.z_shape)
+            self.volume = _feature_volume(model, self.z_shape)
             self.thetas = model.subject(self.beta_t).thetas
         layer = model.deformer.flame
         vertices, rest_joints, posed_joints = _canonical_flame(layer, self.betas)

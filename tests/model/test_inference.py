@@ -104,6 +104,30 @@ def test_avatar_fields_equal_the_model_methods(anchored):
     assert (got_parts == parts[0].numpy()).mean() > 0.995  # argmax ties may flip by rounding
 
 
+def test_fields_built_again_reuse_the_volume_until_the_weights_change(anchored):
+    import copy
+
+    model = copy.deepcopy(anchored)
+    p = model.preset
+    rng = np.random.default_rng(1)
+    z_s, z_d, z_c = (rng.normal(size=n).astype(np.float32) for n in (p.dim_shape, p.dim_detail, p.dim_color))
+    pts = (model.deformer.flame.v_template.detach().numpy()[:400] * 1.01).astype(np.float32)
+    first = GanheadFields(model, z_s, z_d, z_c)
+    again = GanheadFields(model, z_s, z_d, z_c)  # the next stage of the same avatar
+    assert again.volume is first.volume
+    np.testing.assert_array_equal(again.occupancy(pts), first.occupancy(pts))
+    other = GanheadFields(model, -z_s, z_d, z_c)  # another avatar
+    assert not torch.equal(other.volume, first.volume)
+    with torch.no_grad():  # weights changed in place (a training step): the volume is computed anew
+        for w in model.generator.parameters():
+            w.mul_(1.5)
+    changed = GanheadFields(model, z_s, z_d, z_c)
+    with torch.no_grad():
+        expected = model.feature_volume(torch.from_numpy(z_s)[None])
+    torch.testing.assert_close(changed.volume, expected, rtol=0, atol=0)
+    assert not torch.equal(changed.volume, first.volume)
+
+
 def test_network_bench_reports_the_share_of_the_matmul_rate():
     from pipeline.benchmarks.network import bench_network
 
