@@ -84,12 +84,12 @@ def test_each_stage_section_is_that_stages_settings():
     from pipeline.stages import BUILTIN_STAGES
 
     owners = {stage.section: stage for stage in BUILTIN_STAGES.values() if stage.section}
-    assert sorted(owners) == ["bake", "export", "extract", "fit", "lod", "preview", "validate"]
+    assert sorted(owners) == ["bake", "export", "extract", "fit", "lod", "preview", "rig", "validate"]
     config = Config()
     for section, stage in owners.items():
         assert type(config.section(section)) is stage.Settings, section
     _, settings = plan(config, StageRegistry(entry_points=False), "defaults")
-    for name in ("extract", "lod", "bake", "export", "validate", "preview"):
+    for name in ("extract", "lod", "bake", "rig", "export", "validate", "preview"):
         assert settings[name] == config.section(BUILTIN_STAGES[name].section)
 
 

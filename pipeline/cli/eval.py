@@ -191,6 +191,9 @@ def generate(
     points: int = typer.Option(100_000, "--points", min=100, help="Metric samples per surface (CI: 10000)."),
     resolution: int = typer.Option(80, "--resolution", min=16, max=256, help="Grid samples per axis of each mesh."),
     jaw_open: float = typer.Option(0.3, "--jaw-open", min=0.01, max=1.0, help="Jaw opening of the mouth check, rad."),
+    mouth_weights: str = typer.Option(
+        config_default("rig.mouth_weights"), "--mouth-weights", help=config_help("rig.mouth_weights")
+    ),
     picture_size: int = typer.Option(192, "--picture-size", min=32, max=1024, help="Pixels per sheet tile."),
     flame_model: Path | None = typer.Option(None, "--flame-model", help=FLAME_MODEL_HELP),
     threads: int = typer.Option(0, "--threads", min=0, help="Torch CPU threads (0 = torch's default)."),
@@ -215,6 +218,8 @@ def generate(
         raise UserError(f"{heldout}: --heldout: dataset folder not found")
     if assets is not None and not assets.is_dir():
         raise UserError(f"{assets}: --assets: run folder not found")
+    if mouth_weights not in ("template", "learned"):
+        raise UserError(f"--mouth-weights: expected template or learned, got {mouth_weights!r}")
     path = checkpoint_path(checkpoint, flame_only_hint=False)
     head = load_head_model(flame_model)
     trained = load_trained(path, head)
@@ -227,6 +232,7 @@ def generate(
         resolution=resolution,
         jaw_open=jaw_open,
         picture_size=picture_size,
+        mouth_weights=mouth_weights,
     )
     if dataset is not None and not (dataset / "synth.json").is_file():
         raise UserError(f"{dataset}: --dataset: no synth.json (the folder `ganhead data synth` wrote)")

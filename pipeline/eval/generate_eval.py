@@ -55,6 +55,7 @@ from pipeline.geometry.metrics import ColoredMesh, compare_meshes
 from pipeline.model.head_model import HeadModel
 
 if TYPE_CHECKING:
+    from pipeline.geometry.rig import TemplateSkin
     from pipeline.model.checkpoint import TrainedModel
 
 REPORT_NAME = "generate.json"
@@ -86,6 +87,8 @@ class GenerateSettings:
         expression_scale: std of the ψ of the expression check.
         expression_seed: seed of that ψ.
         picture_size: pixels per tile of ``samples.png``.
+        mouth_weights: the skin weights posed (``rig.mouth_weights``): ``template`` (C's blended
+            towards the template's near its mouth, what the assets get) or ``learned`` (C's, the paper's).
     """
 
     count: int = 8
@@ -98,6 +101,7 @@ class GenerateSettings:
     expression_scale: float = 2.0
     expression_seed: int = 0
     picture_size: int = 192
+    mouth_weights: str = "template"
 
 
 @dataclass
@@ -163,12 +167,38 @@ def expression_gate(model: Any, codes: Any, x_n: np.ndarray) -> np.ndarray:
     return torch.cat(gates).numpy().astype(np.float64) if gates else np.zeros(0)
 
 
+def skin_weights(trained: TrainedModel, x_n: np.ndarray, template: TemplateSkin | None) -> np.ndarray | None:
+    """(V, 5) float64 the skin weights an asset gets at (V, 3) neutral points (β = 0, model frame).
+
+    C's weights blended towards the template's near its mouth (`pipeline.geometry.rig.blend_template_weights`,
+    what the ``rig`` stage exports with ``rig.mouth_weights: template``); None without a ``template``
+    (C's own, the paper's).
+    """
+    if template is None:
+        return None
+    import torch
+
+    from pipeline.geometry.rig import blend_template_weights
+
+    model = trained.model
+    x = torch.from_numpy(np.ascontiguousarray(x_n, np.float32))
+    with torch.no_grad():
+        parts = [
+            model.bases(x[None, k : k + DEFORM_CHUNK], torch.zeros(1, 100)).weights[0]
+            for k in range(0, len(x), DEFORM_CHUNK)
+        ]
+    learned = torch.cat(parts).double().numpy() if parts else np.zeros((0, 5))
+    metres = np.asarray(model.frame.to_metres(np.asarray(x_n, np.float64)))
+    return blend_template_weights(metres, learned, template)[0]
+
+
 def deform(
     trained: TrainedModel,
     x_n: np.ndarray,
     expression: np.ndarray | None,
     pose: np.ndarray | None,
     gate: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """Pose neutral canonical points (β = 0) with the model's learned skinning.
 
@@ -179,13 +209,14 @@ def deform(
         pose: (15,) float θ radians, or None (the canonical pose).
         gate: (V,) float expression weight per point (`expression_gate`), or None (1). Skinning is
             linear in the rest offset, so scaling the expression's displacement equals scaling E.
+        weights: (V, 5) float skin weights replacing C's (`skin_weights`), or None.
 
     Returns:
         (V, 3) float64 deformed points, model frame.
     """
     if gate is not None and expression is not None and np.any(gate < 1.0):
-        still = deform(trained, x_n, None, pose)
-        moved = deform(trained, x_n, expression, pose)
+        still = deform(trained, x_n, None, pose, weights=weights)
+        moved = deform(trained, x_n, expression, pose, weights=weights)
         return still + np.asarray(gate, np.float64)[:, None] * (moved - still)
     import torch
 
@@ -196,8 +227,12 @@ def deform(
     x = torch.from_numpy(np.ascontiguousarray(x_n, np.float32))
     with torch.no_grad():
         subject = model.subject(betas, psi, theta)
+        w = None if weights is None else torch.from_numpy(np.asarray(weights, np.float64))
         parts = [
-            model.deformer.deform(x[None, k : k + DEFORM_CHUNK], subject)[0] for k in range(0, len(x), DEFORM_CHUNK)
+            model.deformer.deform(
+                x[None, k : k + DEFORM_CHUNK], subject, None if w is None else w[None, k : k + DEFORM_CHUNK]
+            )[0]
+            for k in range(0, len(x), DEFORM_CHUNK)
         ]
     return torch.cat(parts).numpy().astype(np.float64) if parts else np.zeros((0, 3))
 
@@ -399,12 +434,15 @@ def animation_checks(
     t_face_mm, t_scalp_mm = _mean_mm(t_disp, regions.face), _mean_mm(t_disp, regions.scalp)
     rows: list[dict[str, Any]] = []
     pictures: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    template = mouth_skin(head, regions) if settings.mouth_weights == "template" else None
     for s in samples:
         rest = s.metres
-        opened = np.asarray(frame.to_metres(deform(trained, s.x_n, None, jaw_pose)))
-        expressed = np.asarray(frame.to_metres(deform(trained, s.x_n, psi, None, s.gate)))
+        weights = skin_weights(trained, s.x_n, template)
+        opened = np.asarray(frame.to_metres(deform(trained, s.x_n, None, jaw_pose, weights=weights)))
+        expressed = np.asarray(frame.to_metres(deform(trained, s.x_n, psi, None, s.gate, weights)))
         lips = lip_points(s, frame, regions)
-        lips_opened = np.asarray(frame.to_metres(deform(trained, lips, None, jaw_pose)))
+        lip_weights = skin_weights(trained, lips, template)
+        lips_opened = np.asarray(frame.to_metres(deform(trained, lips, None, jaw_pose, weights=lip_weights)))
         opening, n_up, n_low = _lip_opening_mm(np.asarray(frame.to_metres(lips)), lips_opened, regions)
         disp = np.linalg.norm(expressed - rest, axis=1)
         pictures[s.id] = (opened, disp)
@@ -456,6 +494,13 @@ def animation_checks(
         "hair_mm": _stats([r["expression"]["hair_mm"] for r in rows]),
     }
     return section, pictures
+
+
+def mouth_skin(head: HeadModel, regions: TemplateRegions) -> TemplateSkin | None:
+    """The template's mouth (`pipeline.geometry.rig.mouth_template_skin`) in the canonical pose, β = 0, metres."""
+    from pipeline.geometry.rig import mouth_template_skin
+
+    return mouth_template_skin(regions.vertices, head.faces, head.weights, head.landmarks)
 
 
 def _posed_template(head: HeadModel, expression: np.ndarray, pose: np.ndarray) -> np.ndarray:

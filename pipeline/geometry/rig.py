@@ -194,6 +194,103 @@ def arkit_offsets(
     return out
 
 
+MOUTH_LANDMARKS = ("upper_lip", "lower_lip", "mouth_left", "mouth_right")
+MOUTH_REGION_M = (0.025, 0.040)  # template vertices this far from the mouth's centre: fully, then not at all
+MOUTH_REACH_M = (0.006, 0.010)  # points this far from the template's skin: fully, then not at all
+
+
+@dataclass(frozen=True)
+class TemplateSkin:
+    """The head model's template where its own skin weights replace C's (the mouth), asset frame.
+
+    Attributes:
+        vertices: (V, 3) float64 the template in the avatar's canonical pose and β, metres.
+        faces: (F, 3) int64 its triangles.
+        weights: (V, 5) float64 the head model's own LBS weights (rows sum to 1).
+        region: (V,) float64 in [0, 1]: how much each vertex's weights are taken (1 around the lips).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    weights: np.ndarray
+    region: np.ndarray
+
+
+def mouth_template_skin(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    weights: np.ndarray,
+    landmarks: dict[str, int],
+    region_m: tuple[float, float] = MOUTH_REGION_M,
+) -> TemplateSkin | None:
+    """`TemplateSkin` of the template's mouth: 1 within ``region_m[0]`` of the centre of its lip and
+    mouth-corner landmarks, falling linearly to 0 at ``region_m[1]`` (lips, mouth corners, the skin
+    between lips and nose and above the chin).
+
+    Args:
+        vertices: (V, 3) float template vertices in the avatar's canonical pose, metres.
+        faces: (F, 3) int triangles.
+        weights: (V, 5) float the head model's LBS weights.
+        landmarks: name → vertex index; needs `MOUTH_LANDMARKS`.
+        region_m: inner and outer radius, metres.
+
+    Returns:
+        The `TemplateSkin`, or None when a mouth landmark is missing (a head model without them).
+    """
+    if any(name not in landmarks for name in MOUTH_LANDMARKS):
+        return None
+    v = np.asarray(vertices, dtype=np.float64)
+    centre = v[[int(landmarks[name]) for name in MOUTH_LANDMARKS]].mean(axis=0)
+    inner, outer = region_m
+    region = np.clip((outer - np.linalg.norm(v - centre, axis=1)) / (outer - inner), 0.0, 1.0)
+    return TemplateSkin(v, np.asarray(faces, dtype=np.int64), np.asarray(weights, dtype=np.float64), region)
+
+
+def blend_template_weights(
+    points: np.ndarray,
+    weights: np.ndarray,
+    template: TemplateSkin,
+    reach_m: tuple[float, float] = MOUTH_REACH_M,
+) -> tuple[np.ndarray, np.ndarray]:
+    """C's skin weights blended towards the template's own near its mouth.
+
+    At each point the template's weights are interpolated at the closest template surface point;
+    the blend factor is that point's `TemplateSkin.region` times a reach that is 1 within
+    ``reach_m[0]`` of the template's skin and falls to 0 at ``reach_m[1]`` (like the expression
+    gate, `pipeline.model.ganhead.EXPRESSION_REACH_MM`): lips near the template's follow its head
+    (upper lip) or jaw (lower lip); what lies farther (a beard, the mouth's inside) keeps C's.
+
+    Args:
+        points: (N, 3) float canonical points, metres, the template's frame.
+        weights: (N, 5) float C's weights (rows sum to 1).
+        template: the template (`mouth_template_skin`).
+        reach_m: inner and outer distance from the template's skin, metres.
+
+    Returns:
+        (N, 5) float64 blended weights (rows sum to 1) and (N,) float64 the blend factor.
+    """
+    from pipeline.geometry.bake import interpolate, locate, surface_locator
+
+    p = np.asarray(points, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if len(p) == 0 or not (template.region > 0).any():
+        return w.copy(), np.zeros(len(p))
+    near = template.region > 0
+    used = np.nonzero(near[template.faces].any(axis=1))[0]
+    hits = locate(surface_locator(template.vertices, template.faces[used]), p)
+    faces = template.faces[used]
+    dist = np.linalg.norm(p - hits.points, axis=1)
+    inner, outer = reach_m
+    reach = np.clip((outer - dist) / (outer - inner), 0.0, 1.0)
+    alpha = interpolate(template.region[:, None], faces, hits.face, hits.bary)[:, 0] * reach
+    prior = interpolate(template.weights, faces, hits.face, hits.bary)
+    blended = w.copy()
+    sel = alpha > 0.0  # elsewhere C's weights stay bit for bit
+    mixed = (1.0 - alpha[sel, None]) * w[sel] + alpha[sel, None] * prior[sel]
+    blended[sel] = mixed / np.maximum(mixed.sum(axis=1, keepdims=True), 1e-12)
+    return blended, alpha
+
+
 @dataclass
 class LodRig:
     """Rig data of one LOD, in the asset frame.

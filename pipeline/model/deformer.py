@@ -274,13 +274,19 @@ class Deformer(nn.Module):
 
     # ------------------------------------------------------------------------ forward map
     def _map_flat(
-        self, x_c: torch.Tensor, index: torch.Tensor, subject: Subject, deshape_term: torch.Tensor
+        self,
+        x_c: torch.Tensor,
+        index: torch.Tensor,
+        subject: Subject,
+        deshape_term: torch.Tensor,
+        weights: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(M, 3) x_c, (M,) batch index → x_d (M, 3), blended T_c and T_d (M, 4, 4)."""
+        """(M, 3) x_c, (M,) batch index → x_d (M, 3), blended T_c and T_d (M, 4, 4); (M, 5) ``weights`` replace W."""
         x_n = self.deshape_net(x_c, cond_term=deshape_term[index])
         bases = self.bases_net(x_n)
-        t_c = _blend(bases.weights, subject.canonical_transforms, index)
-        t_d = _blend(bases.weights, subject.transforms, index)
+        w = bases.weights if weights is None else weights.to(bases.weights)
+        t_c = _blend(w, subject.canonical_transforms, index)
+        t_d = _blend(w, subject.transforms, index)
         rest, _ = torch.linalg.solve_ex(t_c[:, :3, :3], x_c - t_c[:, :3, 3])
         d_feature = (subject.pose_feature - subject.canonical_pose_feature)[index]
         offsets = torch.einsum("mkl,ml->mk", bases.expr_dirs, subject.expression[index])
@@ -299,10 +305,14 @@ class Deformer(nn.Module):
             rows = [torch.autograd.grad(y[:, k].sum(), x, retain_graph=True)[0] for k in range(3)]
         return y, torch.stack(rows, dim=1)
 
-    def deform(self, x_c: torch.Tensor, subject: Subject) -> torch.Tensor:
-        """The forward map f: (B, N, 3) canonical-with-β points → (B, N, 3) deformed points."""
+    def deform(self, x_c: torch.Tensor, subject: Subject, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """The forward map f: (B, N, 3) canonical-with-β points → (B, N, 3) deformed points.
+
+        ``weights`` (B, N, 5), when given, replace C's skin weights (e.g. an asset's exported ones).
+        """
         flat, index = _flat(x_c)
-        x_d = self._map_flat(flat, index, subject, self.deshape_net.condition(subject.betas))[0]
+        w = None if weights is None else weights.reshape(-1, weights.shape[-1])
+        x_d = self._map_flat(flat, index, subject, self.deshape_net.condition(subject.betas), w)[0]
         return x_d.reshape(x_c.shape)
 
     def jacobian(self, x_c: torch.Tensor, subject: Subject) -> torch.Tensor:

@@ -8,12 +8,27 @@ Y up, face +Z) out.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pipeline.asset import RigMaps, Skeleton
 from pipeline.build.fields import AvatarFields
 from pipeline.geometry.lod import LodLevel
-from pipeline.geometry.rig import LearnedBases, LodRig, bind_points, evaluate_bases, rig_lod, skeleton_from_joints
+from pipeline.geometry.rig import (
+    LearnedBases,
+    LodRig,
+    TemplateSkin,
+    bind_points,
+    blend_template_weights,
+    evaluate_bases,
+    mouth_template_skin,
+    rig_lod,
+    skeleton_from_joints,
+)
+
+if TYPE_CHECKING:
+    from pipeline.model.head_model import HeadModel
 
 EYE_JOINTS = {"left_eye": 3, "right_eye": 4}
 
@@ -27,8 +42,18 @@ def rigid_joints(level: LodLevel) -> np.ndarray:
     return out
 
 
+def mouth_skin(fields: AvatarFields, head: HeadModel) -> TemplateSkin | None:
+    """The head model's mouth in the avatar's canonical pose and β (metres), for ``rig.mouth_weights: template``."""
+    vertices = np.asarray(fields.frame.to_metres(np.asarray(fields.flame_vertices, np.float64)), np.float64)
+    return mouth_template_skin(vertices, head.faces, head.weights, head.landmarks)
+
+
 def lod_bases(
-    fields: AvatarFields, points: np.ndarray, chunk: int, rigid: np.ndarray | None = None
+    fields: AvatarFields,
+    points: np.ndarray,
+    chunk: int,
+    rigid: np.ndarray | None = None,
+    mouth: TemplateSkin | None = None,
 ) -> tuple[np.ndarray, LearnedBases]:
     """C(D(x, β)) at a LOD's vertices.
 
@@ -36,19 +61,25 @@ def lod_bases(
         fields: the avatar's fields.
         points: (V, 3) float LOD vertices, model frame.
         chunk: points per network call.
+        rigid: (V,) `rigid_joints`, or None.
+        mouth: the template's mouth (`mouth_skin`): C's weights are blended towards its own there
+            (`pipeline.geometry.rig.blend_template_weights`); None keeps C's weights.
 
     Returns:
         (V, 3) float64 the vertices in metres (asset frame) and the bases there (metres).
     """
     frame = fields.frame
     bases = evaluate_bases(fields.bases, points, frame.scale, chunk)
+    canonical_m = np.asarray(frame.to_metres(np.asarray(points, dtype=np.float64)), dtype=np.float64)
+    if mouth is not None:
+        bases.weights = blend_template_weights(canonical_m, bases.weights, mouth)[0]
     if rigid is not None and (rigid >= 0).any():  # eyeballs: weight 1 on their eye joint, no shapes
         sel = np.nonzero(rigid >= 0)[0]
         bases.weights[sel] = 0.0
         bases.weights[sel, rigid[sel]] = 1.0
         bases.expression[sel] = 0.0
         bases.pose[sel] = 0.0
-    return np.asarray(frame.to_metres(np.asarray(points, dtype=np.float64)), dtype=np.float64), bases
+    return canonical_m, bases
 
 
 def lod_bind_points(
@@ -65,6 +96,7 @@ def rig_lods(
     chunk: int,
     rig_maps: RigMaps | None,
     rigid: list[np.ndarray] | None = None,
+    mouth: TemplateSkin | None = None,
 ) -> tuple[Skeleton, list[LodRig]]:
     """Step 4: the skeleton at J(β) and, per LOD, skin weights, bind points and blendshapes.
 
@@ -74,6 +106,7 @@ def rig_lods(
         chunk: points per network call.
         rig_maps: ARKit maps (None: no ARKit shapes).
         rigid: per LOD, `rigid_joints` (eyeball vertices on their eye joint), or None.
+        mouth: the template's mouth whose weights C's are blended towards (`mouth_skin`), or None.
 
     Returns:
         The `Skeleton` and one `LodRig` per LOD (asset frame, metres).
@@ -81,6 +114,6 @@ def rig_lods(
     skeleton = skeleton_from_joints(fields.joints)
     rigs = []
     for k, points in enumerate(lod_points):
-        canonical_m, bases = lod_bases(fields, points, chunk, None if rigid is None else rigid[k])
+        canonical_m, bases = lod_bases(fields, points, chunk, None if rigid is None else rigid[k], mouth)
         rigs.append(rig_lod(canonical_m, bases, skeleton, rig_maps))
     return skeleton, rigs

@@ -16,7 +16,9 @@ give byte-identical assets).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import Field
 
 from pipeline.runner.stage import Artifact, Stage, StageContext, StageFailed, StageSettings
 
@@ -74,15 +76,24 @@ def asset_metadata(
 
 
 class RigSettings(StageSettings):
-    """Settings of `RigStage` (none yet: the rig follows from the model and the LODs)."""
+    """The rig: skin weights, blendshapes and skeleton from the learned bases."""
+
+    mouth_weights: Literal["template", "learned"] = Field(
+        "template",
+        description="Skin weights at the mouth. template: near the head model's lips (within 25-40 mm of "
+        "their centre and 6-10 mm of its skin) C's weights are blended towards the head model's own, so "
+        "the upper lip follows the head and the lower lip the jaw; learned: C's weights everywhere "
+        "(the paper's).",
+    )
 
 
 class RigStage(Stage):
     """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
 
     name = "rig"
-    version = 3
+    version = 4
     Settings = RigSettings
+    section = "rig"
     inputs = ("codes", "surface", "lods", "uvs", "textures")
     outputs = ("asset",)
 
@@ -91,7 +102,7 @@ class RigStage(Stage):
         from pipeline.geometry.attributes import vertex_normals
         from pipeline.runner.asset_io import save_asset
         from pipeline.stages._artifacts import CHUNK, avatar_fields, load_codes, load_lods, load_uvs, one_torch_thread
-        from pipeline.stages._rigging import rig_lods, rigid_joints
+        from pipeline.stages._rigging import mouth_skin, rig_lods, rigid_joints
 
         codes, _ = load_codes(inputs["codes"], ctx.avatar.id)
         lods = load_lods(inputs["lods"])
@@ -100,11 +111,13 @@ class RigStage(Stage):
         baked = textures.meta["lods"]
         if not len(lods) == len(layouts) == len(baked):
             raise StageFailed(f"{len(lods)} LODs, {len(layouts)} UV atlases and {len(baked)} baked LODs")
-        rig_maps = RigMaps.of_head_model(ctx.resource("head_model"))
+        head = ctx.resource("head_model")
+        rig_maps = RigMaps.of_head_model(head)
         with one_torch_thread():
             fields = avatar_fields(ctx, codes)
             rigid = [rigid_joints(level) for level in lods]
-            skeleton, rigs = rig_lods(fields, [level.points for level in lods], CHUNK, rig_maps, rigid)
+            mouth = mouth_skin(fields, head) if settings.mouth_weights == "template" else None
+            skeleton, rigs = rig_lods(fields, [level.points for level in lods], CHUNK, rig_maps, rigid, mouth)
         meshes = []
         for level, layout, rig, facts in zip(lods, layouts, rigs, baked, strict=True):
             files = {role: textures.path / rel for role, rel in facts["files"].items()}
