@@ -1,34 +1,36 @@
 """Fit mode keeps the scan's shape: the extracted surface laid onto the scan where it is near.
 
 The fitted codes give a surface that is close to the scan but smoother (the model's capacity:
-on held-out scans its face Chamfer is about 1.3× a FLAME-layout fit's). Studios fitting a scan
+on held-out scans its face Chamfer was about 1.3× a FLAME-layout fit's). Studios fitting a scan
 want the scan's own face, so after extraction the canonical skin, hair and clothing vertices are
-moved onto the scan, the way a template is wrapped onto a scan in a registration tool:
+moved onto the scan, the way a registration tool finishes a template fit:
 
 1. the canonical vertices are posed into the scan's pose by the model's own learned skinning (D, C
-   and the FLAME bones at the fitted β, ψ, θ), with the Jacobian ∂x_d/∂x_c of that map;
+   and the FLAME bones at the fitted β, ψ, θ), with the Jacobian J = ∂x_d/∂x_c of that map;
 2. each posed vertex finds the scan's surface around it (`WRAP_NEIGHBOURS` nearest of the dense
-   samples the fit stage keeps; their weighted centroid and normal give a local plane) and its
-   offset along the plane's normal, so vertices move across the surface, never along it;
-3. an offset counts only where the scan is near (full weight within `WRAP_FULL_M`, none beyond
+   samples the fit stage keeps; their inverse-distance-weighted centroid and normal give a local
+   plane) and its offset tᵢ along the plane's normal, so vertices move across the surface, never
+   along it;
+3. the offset's weight wᵢ is full where the scan is near (within `WRAP_FULL_M`, none beyond
    `WRAP_REACH_M`: what the scan does not show, such as the inside of the mouth, stays the
-   model's), where the scan faces the same way as the vertex (`WRAP_MIN_COS`: no snapping across
-   the lips or onto the other side of an ear), and away from the explicit eyeballs (the lids the
-   parts composer laid onto them keep resting there: no weight within `EYE_KEEP_M` of a sphere,
-   full beyond `EYE_FREE_M`); eyeball vertices never move;
-4. the weighted offsets are smoothed over the mesh (`WRAP_SMOOTH` rounds of neighbour averaging,
-   so the surface keeps the model's triangle quality and the moved region blends into the rest),
-   turned back into the canonical space by the inverse Jacobian, and applied; a face that
-   would turn over (its normal by more than `MAX_TURN_DEG`) keeps its corners where they were.
+   model's) and where the scan faces the same way as the vertex (`WRAP_COS`: no snapping across
+   the lips or onto the other side of an ear);
+4. the offsets d of all vertices solve one sparse least-squares problem,
+   Σ wᵢ|dᵢ − tᵢ|² + Σ aᵢ|dᵢ|² + λ Σ_edges |dᵢ − dⱼ|² (λ = `WRAP_STIFFNESS`): a vertex with no
+   weight follows its neighbours instead of staying behind as a dent, the gentle anchor
+   `WRAP_ANCHOR` fades the offsets out over a centimetre where the scan shows nothing, and
+   `WRAP_PIN` holds the explicit eyeballs and the lids the parts composer laid onto them (no
+   weight within `EYE_KEEP_M` of a sphere, full beyond `EYE_FREE_M`);
+5. the offsets are turned back into the canonical space by J⁻¹ and applied.
 
-Each pass (`WRAP_PASSES`) starts from the last one's surface, so the smoothed offsets add up. Skeleton, skin weights and
-blendshapes still come from the learned bases, evaluated at the moved vertices.
+`WRAP_PASSES` passes, each from the last one's surface, take care of the skinning's non-linearity.
+Skeleton, skin weights and blendshapes still come from the learned bases, evaluated at the moved
+vertices.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,13 +42,14 @@ from pipeline.geometry.extract import Surface
 
 WRAP_REACH_M = 0.008
 WRAP_FULL_M = 0.004
-WRAP_MIN_COS = 0.5
+WRAP_COS = (0.3, 0.6)  # the scan's normal against the vertex's: no weight below, full above
 WRAP_NEIGHBOURS = 8
-WRAP_SMOOTH = 3
-WRAP_PASSES = 4
+WRAP_STIFFNESS = 1.0  # λ: weight of the offsets' differences along each edge against the data term
+WRAP_ANCHOR = 0.02  # ε: pull of every vertex towards no offset (unseen regions fade out over ~7 rings)
+WRAP_PIN = 1.0e4  # the pull on the eyeballs and on the lids resting on them
+WRAP_PASSES = 3
 EYE_KEEP_M = 0.002
 EYE_FREE_M = 0.006
-MAX_TURN_DEG = 90.0
 CHUNK = 65_536
 
 
@@ -57,14 +60,16 @@ class WrapReport:
     Attributes:
         moved_fraction: share of the surface's vertices that moved by more than 0.1 mm.
         mean_mm, p95_mm, max_mm: displacement of the moved vertices (canonical space), millimetres.
-        held_faces: faces whose corners were held back because the face would have turned over.
+        turned_faces: faces whose normal the last pass turned by more than 90° (slivers of the
+            marching-cubes surface, about 2 per mille on a held-out scan; they are left as they
+            are: holding their corners back dented the surface).
     """
 
     moved_fraction: float
     mean_mm: float
     p95_mm: float
     max_mm: float
-    held_faces: int
+    turned_faces: int
 
     def facts(self) -> dict[str, float | int]:
         """The JSON form."""
@@ -84,17 +89,30 @@ def _posed(model: object, x_c: torch.Tensor, subject: object) -> tuple[np.ndarra
     return posed_m, torch.cat(jac).double().numpy()
 
 
-def _neighbour_average(faces: np.ndarray, n_points: int):  # noqa: ANN202 - a scipy sparse matrix
-    """The row-normalised (vertex + its ring) averaging operator of a triangle mesh."""
+def _laplacian(faces: np.ndarray, n_points: int):  # noqa: ANN202 - a scipy sparse matrix
+    """The uniform graph Laplacian D − A of a triangle mesh's edges (each edge once)."""
     from scipy import sparse
 
     f = np.asarray(faces, np.int64)
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0], np.arange(n_points)])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2], np.arange(n_points)])
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
     adj = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_points, n_points))
-    adj.data[:] = 1.0  # repeated edges count once
-    degree = np.asarray(adj.sum(axis=1)).ravel()
-    return sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adj
+    adj.data[:] = 1.0  # an edge shared by two faces counts once
+    return sparse.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
+
+
+def _smooth_offsets(laplacian, weight: np.ndarray, target: np.ndarray, anchor: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """argmin over d of Σ wᵢ|dᵢ − tᵢ|² + Σ aᵢ|dᵢ|² + λ Σ_edges |dᵢ − dⱼ|²: (V, 3) offsets, by conjugate gradients."""
+    from scipy import sparse
+    from scipy.sparse.linalg import cg
+
+    system = (sparse.diags(weight + anchor) + WRAP_STIFFNESS * laplacian).tocsr()
+    jacobi = sparse.diags(1.0 / system.diagonal())
+    rhs = weight[:, None] * target
+    out = np.zeros_like(target)
+    for c in range(3):
+        out[:, c], _ = cg(system, rhs[:, c], x0=rhs[:, c] / system.diagonal(), rtol=1e-4, maxiter=3000, M=jacobi)
+    return out
 
 
 def _ramp(x: np.ndarray, zero_at: float, one_at: float) -> np.ndarray:
@@ -125,7 +143,7 @@ def wrap_to_scan(
         surface: the composed canonical surface (model frame, canonical-with-β space).
         samples: the scan's surface samples in its own pose (metres, `scan_albedo.scan_samples`).
         eyeballs: the explicit `pipeline.build.fields.Eyeball` s (model frame); their faces' vertices
-            stay put and the lids around them are held.
+            stay put and the lids on them are pinned.
 
     Returns:
         (the surface with moved points, same faces and parts; what moved).
@@ -146,7 +164,8 @@ def wrap_to_scan(
         gap_m = (np.linalg.norm(points - eye.centre, axis=1) - eye.radius) / scale
         eye_weight = np.minimum(eye_weight, _ramp(gap_m, EYE_KEEP_M, EYE_FREE_M))
     base = movable * eye_weight
-    average = _neighbour_average(faces, len(points))
+    anchor = WRAP_ANCHOR + WRAP_PIN * (1.0 - base)  # eyeballs and lids pinned, the rest gently held
+    laplacian = _laplacian(faces, len(points))
     tree = cKDTree(np.asarray(samples.points, np.float64))
     scan_normals = np.asarray(samples.normals, np.float64)
     subject = gm.subject(  # type: ignore[attr-defined]
@@ -155,12 +174,9 @@ def wrap_to_scan(
         torch.as_tensor(pose, dtype=torch.float32)[None],
     )
     start = points.copy()
-    held_total = 0
-    max_cos = math.cos(math.radians(MAX_TURN_DEG))
-    for _ in range(WRAP_PASSES):
-        idx = np.nonzero(base > 0)[0]
-        if len(idx) == 0:
-            break
+    idx = np.nonzero(movable)[0]
+    turned = 0
+    for _ in range(WRAP_PASSES if len(idx) else 0):
         x_c = torch.as_tensor(points[idx].astype(np.float32))
         posed_m, jac = _posed(gm, x_c, subject)
         n_c = vertex_normals(points, faces, dtype=np.float64)[idx]
@@ -173,22 +189,19 @@ def wrap_to_scan(
         normal = np.einsum("nk,nkc->nc", w, scan_normals[nb])
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
         offset_m = np.einsum("nc,nc->n", centre - posed_m, normal)[:, None] * normal
-        weight = base[idx] * (1.0 - _ramp(dist[:, 0], WRAP_FULL_M, WRAP_REACH_M))
-        weight *= np.einsum("nc,nc->n", normal, n_d) > WRAP_MIN_COS
-        delta_d = np.zeros((len(points), 3))
-        delta_d[idx] = weight[:, None] * offset_m * scale  # model units, posed space
-        for _ in range(WRAP_SMOOTH):
-            delta_d = average @ delta_d
-        delta_d *= base[:, None]  # smoothing must not carry offsets onto the eyeballs or the lids on them
+        weight = np.zeros(len(points))
+        weight[idx] = (
+            base[idx]
+            * (1.0 - _ramp(dist[:, 0], WRAP_FULL_M, WRAP_REACH_M))
+            * _ramp(np.einsum("nc,nc->n", normal, n_d), *WRAP_COS)
+        )
+        target = np.zeros((len(points), 3))
+        target[idx] = offset_m * scale  # model units, posed space
+        delta_d = _smooth_offsets(laplacian, weight, target, anchor)
         delta_c = np.zeros_like(delta_d)
         delta_c[idx] = np.linalg.solve(jac, delta_d[idx][:, :, None])[:, :, 0]
         before = _face_normals(points, faces)
-        for _ in range(4):  # hold back the corners of faces that would turn over
-            turned = np.einsum("fc,fc->f", _face_normals(points + delta_c, faces), before) < max_cos
-            if not turned.any():
-                break
-            held_total += int(turned.sum())
-            delta_c[faces[turned].ravel()] = 0.0
+        turned = int((np.einsum("fc,fc->f", _face_normals(points + delta_c, faces), before) < 0.0).sum())
         points += delta_c
     moved = np.linalg.norm(points - start, axis=1) / scale * 1000.0
     hit = moved > 0.1
@@ -197,6 +210,6 @@ def wrap_to_scan(
         mean_mm=float(moved[hit].mean()) if hit.any() else 0.0,
         p95_mm=float(np.percentile(moved[hit], 95)) if hit.any() else 0.0,
         max_mm=float(moved.max()) if len(points) else 0.0,
-        held_faces=held_total,
+        turned_faces=turned,
     )
     return dataclasses.replace(surface, points=points.astype(np.float32)), report

@@ -71,17 +71,20 @@ def test_the_surface_lands_on_the_scan_where_near_and_keeps_eyes_lids_and_far_pa
     free = (v[:, 2] > -0.6) & (eye_gap_m > 0.01)  # near the scan, away from the eyeball and the cliff to the back
     assert np.abs(gap_mm[: len(v)][free]).max() < 0.5  # 3 mm → on the scan
     assert np.abs(gap_mm[: len(v)][free]).mean() < 0.15
-    # what the scan does not show (farther than the reach) keeps the model's surface
+    # what the scan does not show (farther than the reach) keeps the model's surface: it is not
+    # pulled onto the ball, and the offsets of the seen skin fade out within a few rings of the cliff
     far = back & (v[:, 2] < -0.8)
-    assert np.allclose(wrapped.points[: len(v)][far], surface.points[: len(v)][far])
     assert 0.025 > WRAP_REACH_M
-    # the eyeball and the lids resting on it (skin within 2 mm of its sphere) never move
+    assert gap_mm[: len(v)][far].min() > 22.0
+    moved_mm = np.linalg.norm(wrapped.points - surface.points, axis=1) / scale * 1000
+    assert moved_mm[: len(v)][far].max() < 2.5
+    # the eyeball never moves, nor do the lids resting on it (skin within 2 mm of its sphere)
     assert np.array_equal(wrapped.points[len(v) :], surface.points[len(v) :])
     lids = eye_gap_m < 0.002
-    assert lids.any() and np.array_equal(wrapped.points[: len(v)][lids], surface.points[: len(v)][lids])
+    assert lids.any() and moved_mm[: len(v)][lids].max() < 0.05
     # same faces and parts, no face turned over
     assert np.array_equal(wrapped.faces, surface.faces) and np.array_equal(wrapped.part_ids, surface.part_ids)
     before = np.cross(*(np.diff(surface.points[surface.faces].astype(np.float64), axis=1).transpose(1, 0, 2)))
     after = np.cross(*(np.diff(wrapped.points[wrapped.faces].astype(np.float64), axis=1).transpose(1, 0, 2)))
     assert (np.einsum("fc,fc->f", before, after) > 0).all()
-    assert 0.5 < report.moved_fraction < 1.0 and 2.0 < report.p95_mm < 3.5
+    assert 0.5 < report.moved_fraction < 1.0 and 2.0 < report.p95_mm < 3.5 and report.turned_faces == 0
