@@ -117,6 +117,12 @@ def _as_betas(betas: np.ndarray | None) -> np.ndarray:
     return np.pad(beta, (0, 100 - beta.shape[0]))
 
 
+def _row_keys(points: np.ndarray) -> np.ndarray:
+    """(N,) uint64 hash of each (N, 3) float32 row's bits (equal rows, equal keys)."""
+    bits = np.ascontiguousarray(points, dtype=np.float32).view(np.uint32).astype(np.uint64)
+    return (bits[:, 0] << np.uint64(32) | bits[:, 1]) ^ (bits[:, 2] * np.uint64(0x9E3779B97F4A7C15))
+
+
 _VOLUMES: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # the last few avatars' feature volumes
 _VOLUMES_KEPT = 2
 
@@ -172,6 +178,7 @@ class GanheadFields:
         self.z_shape, self.z_detail, self.z_color = tensor(z_shape), tensor(z_detail), tensor(z_color)
         self.beta_t = tensor(self.betas)
         self._folded: _FoldedNets | None = None
+        self._shape_memo: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         with torch.no_grad():
             self.volume = _feature_volume(model, self.z_shape)
             self.thetas = model.subject(self.beta_t).thetas
@@ -216,10 +223,29 @@ class GanheadFields:
         net = self._net()
 
         def run(x: torch.Tensor) -> list[torch.Tensor]:
-            _, feature = net.occupancy(net.neutral(x))
-            return [net.part(feature).argmax(dim=-1).to(torch.float32)]
+            x_n = net.neutral(x)
+            _, feature = net.occupancy(x_n)
+            assert feature is not None
+            return [net.part(feature).argmax(dim=-1).to(torch.float32), x_n, feature]
 
-        return self._chunks(points, run)[0].astype(np.int32)
+        labels, x_n, feature = self._chunks(points, run)
+        self._shape_memo = (np.array(points, dtype=np.float32), x_n, feature)  # `surface` at these points reuses them
+        return labels.astype(np.int32)
+
+    def _remembered(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Rows of ``points`` the last `parts` call evaluated D and G at: (N,) bool hit, and their x_n and G feature."""
+        if self._shape_memo is None:
+            return None
+        known, x_n, feature = self._shape_memo
+        pts = np.ascontiguousarray(points, dtype=np.float32)
+        key_known, key = _row_keys(known), _row_keys(pts)
+        order = np.argsort(key_known, kind="stable")
+        pos = np.minimum(np.searchsorted(key_known[order], key), len(order) - 1)
+        row = order[pos]
+        hit = (key_known[row] == key) & np.all(known[row] == pts, axis=1)  # exact rows only
+        if not hit.any():
+            return None
+        return hit, x_n[row[hit]], feature[row[hit]]
 
     def flops_per_point(self, query: str = "occupancy") -> int:
         """Matrix-product FLOPs per point of the ``occupancy`` or ``surface`` query (`ganhead bench`)."""
@@ -233,13 +259,15 @@ class GanheadFields:
     def _rigid_eyes(self, points: np.ndarray) -> list[tuple[Eyeball, np.ndarray]]:
         return [(eye, np.nonzero(eye.contains(points))[0]) for eye in self.fields.eyeballs]
 
-    def _chunks(self, points: np.ndarray, fn: Callable[[torch.Tensor], list[torch.Tensor]]) -> list[np.ndarray]:
-        """``fn`` on (n, 3) row blocks of ``points`` (n ≤ ``chunk``), its outputs concatenated."""
+    def _chunks(self, points: np.ndarray, fn: Callable[..., list[torch.Tensor]], *rows: np.ndarray) -> list[np.ndarray]:
+        """``fn`` on (n, 3) row blocks of ``points`` (n ≤ ``chunk``; and the same rows of ``rows``), outputs joined."""
         pts = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+        more = [torch.from_numpy(np.ascontiguousarray(r, dtype=np.float32)) for r in rows]
         parts: list[list[np.ndarray]] = []
         with torch.inference_mode():
             for s in range(0, len(pts), self.chunk):
-                outs = fn(pts[s : s + self.chunk].to(device=self.device, dtype=self.dtype))
+                block = [t[s : s + self.chunk].to(device=self.device, dtype=self.dtype) for t in (pts, *more)]
+                outs = fn(*block)
                 parts.append([o.float().cpu().numpy() for o in outs])
         if not parts:
             return []
@@ -262,7 +290,21 @@ class GanheadFields:
             rgb, normal = net.surface(net.neutral(x))
             return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), normal]
 
-        color, normal = self._chunks(points, run)
+        memo = self._remembered(points)
+        if memo is None:
+            color, normal = self._chunks(points, run)
+        else:  # the composed surface's skin points were labelled by `parts`: only N and T run there
+            hit, x_n, feature = memo
+
+            def heads(x_n: torch.Tensor, f_s: torch.Tensor) -> list[torch.Tensor]:
+                rgb, normal = net.surface_at(x_n, f_s)
+                return [(rgb * 0.5 + 0.5).clamp(0.0, 1.0), normal]
+
+            color = np.zeros((len(points), 3), np.float32)
+            normal = np.zeros((len(points), 3), np.float32)
+            color[hit], normal[hit] = self._chunks(x_n, heads, feature)
+            if not hit.all():
+                color[~hit], normal[~hit] = self._chunks(np.asarray(points)[~hit], run)
         for eye, idx in self._rigid_eyes(points):
             if len(idx):
                 color[idx], normal[idx] = paint_eye(points[idx], eye)
@@ -366,6 +408,10 @@ class _FoldedNets:
         """T's raw RGB (n, 3) in [−1, 1] and N's unit normals (n, 3) at neutral points."""
         _, f_s = self.occupancy(x_n)
         assert f_s is not None
+        return self.surface_at(x_n, f_s)
+
+    def surface_at(self, x_n: torch.Tensor, f_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`surface` given G's feature (n, F_s) at the neutral points."""
         nrm = self.nrm(x_n, [f_s])
         normal = F.normalize(nrm.out, dim=-1)
         rgb = self.rgb(x_n, [f_s, nrm.feature]).out

@@ -128,6 +128,20 @@ def test_fields_built_again_reuse_the_volume_until_the_weights_change(anchored):
     assert not torch.equal(changed.volume, first.volume)
 
 
+def test_colour_at_points_the_part_labels_saw_reuses_their_g_pass_with_the_same_answer(anchored):
+    p = anchored.preset
+    rng = np.random.default_rng(2)
+    z_s, z_d, z_c = (rng.normal(size=n).astype(np.float32) for n in (p.dim_shape, p.dim_detail, p.dim_color))
+    verts = anchored.deformer.flame.v_template.detach().numpy()
+    pts = (verts[rng.integers(0, len(verts), 900)] + rng.normal(scale=0.03, size=(900, 3))).astype(np.float32)
+    alone = GanheadFields(anchored, z_s, z_d, z_c, chunk=256).surface(pts)
+    fields = GanheadFields(anchored, z_s, z_d, z_c, chunk=256)
+    fields.parts(pts[100:700])  # extraction labels the skin, then colours the composed surface
+    after = fields.surface(pts)
+    for a, b in zip(alone, after, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_network_bench_reports_the_share_of_the_matmul_rate():
     from pipeline.benchmarks.network import bench_network
 
