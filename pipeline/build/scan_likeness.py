@@ -6,7 +6,9 @@ After the canonical surface is extracted from the fitted codes and split into pa
   ``model`` keeps the model's surface (the paper's);
 - the model's colour and detail normals are read at the (moved) vertices;
 - ``fit.albedo: scan`` replaces them by the scan's own where the scan is near
-  (`scan_albedo.project_scan`); ``model`` keeps T and N (the paper's).
+  (`scan_albedo.project_scan`), except on the explicit eyeballs, whose sclera, iris and pupil the
+  fields paint sharp (the scan's eyes lie a little off them and would smear); ``model`` keeps T
+  and N (the paper's).
 """
 
 from __future__ import annotations
@@ -52,6 +54,14 @@ class Likeness:
     facts: dict[str, Any]
 
 
+def _eyeball_vertices(surface: Surface) -> np.ndarray:
+    """(V,) bool: the vertices of the explicit eyeballs' faces."""
+    eye_ids = [i for i, name in enumerate(surface.part_names) if name.endswith("_eye")]
+    out = np.zeros(len(surface.points), bool)
+    out[np.asarray(surface.faces)[np.isin(surface.part_ids, eye_ids)].ravel()] = True
+    return out
+
+
 def fitted_likeness(
     model: object,
     fit: FittedPose | None,
@@ -88,6 +98,8 @@ def fitted_likeness(
         color, normal, share = project_scan(
             model, fit.betas, fit.expression, fit.pose, surface.points, model_color, model_normal, samples
         )
+        eyes = _eyeball_vertices(surface)  # painted sharp by the fields; the scan's eyes would smear them
+        color[eyes], normal[eyes] = np.asarray(model_color)[eyes], np.asarray(model_normal)[eyes]
         facts.update(albedo="scan", scan_albedo_fraction=round(share, 4))
     return Likeness(
         surface=dataclasses.replace(surface),
