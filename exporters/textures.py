@@ -85,8 +85,10 @@ def _read_native(path: Path) -> tuple[np.ndarray, float | None]:
         raise UserError(f"{path}: cannot read texture ({oiio.geterror() or 'unknown image format'})")
     try:
         stored = inp.spec().format
-        native = {oiio.TypeDesc(oiio.UINT8): (oiio.UINT8, 255.0), oiio.TypeDesc(oiio.UINT16): (oiio.UINT16, 65535.0)}
-        fmt, top = native.get(stored, (oiio.FLOAT, None))
+        fmt, top = oiio.FLOAT, None
+        for kind, code_max in ((oiio.UINT8, 255.0), (oiio.UINT16, 65535.0)):
+            if stored == oiio.TypeDesc(kind):  # TypeDesc compares equal but does not hash alike
+                fmt, top = kind, code_max
         pixels = inp.read_image(fmt)
     finally:
         inp.close()
