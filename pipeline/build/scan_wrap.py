@@ -21,7 +21,9 @@ moved onto the scan, the way a registration tool finishes a template fit:
    `WRAP_ANCHOR` fades the offsets out over a centimetre where the scan shows nothing, and
    `WRAP_PIN` holds the explicit eyeballs and the lids the parts composer laid onto them (no
    weight within `EYE_KEEP_M` of a sphere, full beyond `EYE_FREE_M`);
-5. the offsets are turned back into the canonical space by J⁻¹ and applied.
+5. the offsets are turned back into the canonical space by J⁻¹ and applied; skin the scan pulled
+   inside an eyeball's sphere goes back onto it (at the lids' clearance), so no eyeball shows
+   through the skin around the lids.
 
 `WRAP_PASSES` passes, each from the last one's surface, take care of the skinning's non-linearity.
 Skeleton, skin weights and blendshapes still come from the learned bases, evaluated at the moved
@@ -36,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pipeline.build.parts import LID_CLEARANCE
 from pipeline.build.scan_albedo import ScanSamples
 from pipeline.geometry.attributes import vertex_normals
 from pipeline.geometry.extract import Surface
@@ -203,6 +206,13 @@ def wrap_to_scan(
         before = _face_normals(points, faces)
         turned = int((np.einsum("fc,fc->f", _face_normals(points + delta_c, faces), before) < 0.0).sum())
         points += delta_c
+        for eye in eyeballs or []:  # skin this pass pulled into an eyeball's sphere goes back onto it
+            clear = eye.radius * LID_CLEARANCE
+            was_outside = np.linalg.norm(points[idx] - delta_c[idx] - eye.centre, axis=1) >= clear * (1 - 1e-6)
+            d = points[idx] - eye.centre
+            r = np.linalg.norm(d, axis=1)
+            back = np.nonzero(was_outside & (r < clear))[0]
+            points[idx[back]] = eye.centre + d[back] / np.maximum(r[back, None], 1e-12) * clear
     moved = np.linalg.norm(points - start, axis=1) / scale * 1000.0
     hit = moved > 0.1
     report = WrapReport(
