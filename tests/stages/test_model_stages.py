@@ -175,8 +175,10 @@ def test_fit_mode_fits_a_scan_without_parameters_and_reports_a_bad_one(
     assert set(codes["arrays"]) == fitted | {"scan_points", "scan_colors", "scan_normals"}  # fit.albedo: scan
     asset = load_asset(tmp_path / "out" / good["artifacts"]["asset"]["path"])
     assert asset.metadata["source"] == "fit" and asset.metadata["scan"] == "001_01"
-    assert asset.metadata["albedo"] == "scan"
+    assert asset.metadata["albedo"] == "scan" and asset.metadata["surface"] == "scan"
     surface = json.loads((tmp_path / "out" / good["artifacts"]["surface"]["path"] / "surface.json").read_text())
     assert 0.0 <= surface["facts"]["scan_albedo_fraction"] <= 1.0  # (an untrained model's blob barely meets the scan)
+    wrap = surface["facts"]["wrap"]  # fit.surface: scan laid the surface onto the scan where it was near
+    assert surface["facts"]["surface"] == "scan" and 0.0 <= wrap["moved_fraction"] <= 1.0 and wrap["max_mm"] >= 0.0
     assert "seed" not in asset.metadata
     assert validate_paths([tmp_path / "out" / good["id"]]).passed
