@@ -17,6 +17,7 @@ normals from the template, bases from FLAME's own skin weights, expression and p
 
 from __future__ import annotations
 
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -123,7 +124,8 @@ def _row_keys(points: np.ndarray) -> np.ndarray:
     return (bits[:, 0] << np.uint64(32) | bits[:, 1]) ^ (bits[:, 2] * np.uint64(0x9E3779B97F4A7C15))
 
 
-_VOLUMES: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # the last few avatars' feature volumes
+# the last few avatars' feature volumes: key → (weak references to the model and its generator's weights, volume)
+_VOLUMES: OrderedDict[tuple, tuple[list[weakref.ref], torch.Tensor]] = OrderedDict()
 _VOLUMES_KEPT = 2
 
 
@@ -132,17 +134,21 @@ def _feature_volume(model: GANHead, z_shape: torch.Tensor) -> torch.Tensor:
 
     The extract, bake and rig stages each build the avatar's fields; the volume (a 3-D
     convolution stack, about a third of a second) is remembered by the model, its generator's
-    weights (storage and in-place version), the code and the thread count.
+    weights (the same live tensors, storage and in-place version), the code and the thread count.
     """
-    weights = tuple((p.data_ptr(), p._version) for p in model.generator.parameters())
+    params = list(model.generator.parameters())
+    weights = tuple((id(p), p.data_ptr(), p._version) for p in params)
     code = (z_shape.dtype, tuple(z_shape.shape), z_shape.cpu().numpy().tobytes())
     key = (id(model), weights, code, torch.get_num_threads())
-    if key not in _VOLUMES:
-        _VOLUMES[key] = model.feature_volume(z_shape)
+    known = _VOLUMES.get(key)
+    alive = known is not None and all(r() is o for r, o in zip(known[0], [model, *params], strict=True))
+    if not alive:  # new, or an id reused by another model after the first was freed
+        refs = [weakref.ref(o) for o in (model, *params)]
+        _VOLUMES[key] = (refs, model.feature_volume(z_shape))
         while len(_VOLUMES) > _VOLUMES_KEPT:
             _VOLUMES.popitem(last=False)
     _VOLUMES.move_to_end(key)
-    return _VOLUMES[key]
+    return _VOLUMES[key][1]
 
 
 class GanheadFields:
