@@ -6,11 +6,12 @@ With a model that has a part head (`pipeline.model.ganhead.GANHead.part_logits`)
 1. every vertex of the head component is labelled by the part head at D(x, β) and every face
    takes the majority of its corners; islands smaller than ``min_island`` faces join the part
    around them, so the border between skin and hair is one clean line;
-2. the skin inside each eyeball's sphere (the bulge of the scans' eyeball and the socket behind
-   it, hidden by the eyeball) is cut away, and an explicit eyeball, a UV sphere with its pole on
-   the gaze axis, takes its place; it is skinned rigidly to its eye joint by its part and its
-   iris is painted by the fields (`pipeline.build.fields.Eyeball`); the border of the lid
-   opening is laid onto the eyeball (`close_lids`), so the lids rest on it with no dark crevice.
+2. an explicit eyeball, a UV sphere with its pole on the gaze axis, is seated just behind the
+   lids on its gaze axis (`seat_eyeball`, forward or back), the skin of the lid opening in front
+   of it is cut away, and the skin that still dips inside the sphere is laid onto it
+   (`lids_onto_eyeball`); it is skinned rigidly to its eye joint by its part and its iris is
+   painted by the fields (`pipeline.build.fields.Eyeball`); the border of the lid opening is laid
+   onto the eyeball (`close_lids`), so the lids rest on it with no dark crevice.
 
 Everything is in the model frame (canonical-with-β space), like the `Surface` it works on.
 """
@@ -28,7 +29,7 @@ from pipeline.build.fields import AvatarFields, Eyeball
 from pipeline.geometry.extract import Grid, Surface, compact, grid_around, is_watertight
 from pipeline.geometry.topology import unique_rows
 
-EYE_GAP_M = 0.0002  # skin this close to an eyeball's sphere (its bulge; the socket behind it) is cut, metres
+EYE_GAP_M = 0.0002  # the unit of `in_eye_opening`'s gap argument (the opening's depth scales with it), metres
 EYE_RINGS, EYE_SEGMENTS = 48, 96  # eyeball sphere resolution (pole to pole, around)
 MIN_ISLAND_FRACTION = 0.002  # part islands smaller than this share of the faces join their neighbours
 SKIN, LEFT_EYE, RIGHT_EYE = 0, 1, 2
@@ -99,22 +100,25 @@ def eyeball_mesh(eye: Eyeball, rings: int = EYE_RINGS, segments: int = EYE_SEGME
 
 EYE_BEHIND_LID_M = 0.0005  # an eyeball's front sits this far behind the lid surface on its gaze axis
 EYE_AXIS_M = 0.002  # skin within this distance of the gaze axis tells where the lids are
+EYE_MAX_BACK = 0.8  # an eyeball moves back by at most this × its radius
 
 
 def seat_eyeball(eye: Eyeball, skin_points: np.ndarray, scale: float) -> Eyeball:
     """The eyeball moved along its gaze axis until its front lies just behind the lids.
 
-    The training scans paint the eyes on closed lids that lie a few millimetres in front of the
-    head model's eyeballs; seated there, the explicit eyeball fills the lid opening cut in front of
-    it. It stays rigid on its joint (an offset centre still turns with the joint).
+    The training scans paint the eyes on closed lids. Where those lie in front of the head model's
+    eyeball (most avatars) the eyeball moves forward; where the learned face lies behind it (deep-set
+    eyes: J(β) puts the eye joints up to 10 mm ahead of the surface G makes) it moves back, by at most
+    `EYE_MAX_BACK` × its radius, so it never bulges out of the face. Seated, it fills the lid opening
+    cut in front of it. It stays rigid on its joint (an offset centre still turns with the joint).
     """
     d = np.asarray(skin_points, np.float64) - eye.centre
-    on_axis = (np.hypot(d[:, 0], d[:, 1]) < EYE_AXIS_M * scale) & (d[:, 2] > 0)
+    on_axis = (np.hypot(d[:, 0], d[:, 1]) < EYE_AXIS_M * scale) & (d[:, 2] > -eye.radius)
     if not on_axis.any():
         return eye
     lid = float(d[on_axis, 2].max())  # the lids: the outermost skin on the axis (the socket lies inside)
-    shift = lid - EYE_BEHIND_LID_M * scale - eye.radius
-    if shift <= 0:
+    shift = max(lid - EYE_BEHIND_LID_M * scale - eye.radius, -EYE_MAX_BACK * eye.radius)
+    if shift == 0.0:
         return eye
     return dataclasses.replace(eye, centre=eye.centre + np.array([0.0, 0.0, shift]))
 
@@ -124,16 +128,42 @@ EYE_OPENING_DEPTH_M = 0.003  # skin in front of the eyeball up to this far from 
 
 
 def in_eye_opening(points: np.ndarray, eye: Eyeball, gap: float) -> np.ndarray:
-    """(N,) bool: points the eyeball replaces — inside its sphere (+ ``gap``, model units), or in front
-    of it within the lid opening (an ellipse around the gaze axis), where the scans' skin covers the
-    eye at the extraction's resolution."""
+    """(N,) bool: points the eyeball replaces — in front of it within the lid opening (an ellipse
+    around the gaze axis), inside its sphere or up to `EYE_OPENING_DEPTH_M` outside it, where the
+    scans' closed lids cover the eye. Skin inside the sphere elsewhere is not cut but laid onto it
+    (`lids_onto_eyeball`): cutting it left ragged holes beside the opening (``gap``: model units
+    per `EYE_GAP_M`, the depth scales with it)."""
     d = np.asarray(points, np.float64) - eye.centre
     dist = np.linalg.norm(d, axis=1)
-    inside = dist < eye.radius + gap
     a, b = EYE_OPENING[0] * eye.radius, EYE_OPENING[1] * eye.radius
     depth = EYE_OPENING_DEPTH_M * (gap / EYE_GAP_M if EYE_GAP_M > 0 else 1.0)
-    front = (d[:, 2] > 0) & ((d[:, 0] / a) ** 2 + (d[:, 1] / b) ** 2 < 1.0) & (dist < eye.radius + depth)
-    return inside | front
+    return (d[:, 2] > 0) & ((d[:, 0] / a) ** 2 + (d[:, 1] / b) ** 2 < 1.0) & (dist < eye.radius + depth)
+
+
+def lids_onto_eyeball(points: np.ndarray, used: np.ndarray, eye: Eyeball) -> np.ndarray:
+    """Points with the skin inside an eyeball's sphere moved radially out onto it (× `LID_CLEARANCE`).
+
+    Around the lid opening the learned lids and brows may dip into the template-sized eyeball; laid
+    onto it they drape over the eyeball as real lids do, instead of the eyeball showing through
+    them (the dark crevices and white patches at the eye corners of cut skin).
+
+    Args:
+        points: (V, 3) float64 vertices, model frame (not modified).
+        used: (K,) int vertices of the skin's faces.
+        eye: the seated eyeball.
+
+    Returns:
+        (V, 3) float64 the moved vertices.
+    """
+    v = np.asarray(points, np.float64)[used] - eye.centre
+    dist = np.linalg.norm(v, axis=1)
+    inside = dist < eye.radius * LID_CLEARANCE
+    if not inside.any():
+        return points
+    out = np.array(points, dtype=np.float64, copy=True)
+    ids = used[inside]
+    out[ids] = eye.centre + v[inside] / np.maximum(dist[inside], 1e-12)[:, None] * eye.radius * LID_CLEARANCE
+    return out
 
 
 LID_REACH_M = 0.006  # border vertices this far outside an eyeball's sphere are lid margins, metres
@@ -241,9 +271,9 @@ def compose_parts(surface: Surface, fields: AvatarFields) -> Surface:
     for eye in fields.eyeballs:
         keep &= ~in_eye_opening(centroids, eye, gap)
     faces = faces[keep]
-    for eye in fields.eyeballs:
-        points = close_lids(points, faces, eye, fields.frame.scale)
     used = np.unique(faces)
+    for eye in fields.eyeballs:
+        points = close_lids(lids_onto_eyeball(points, used, eye), faces, eye, fields.frame.scale)
     vertex_labels = np.zeros(len(points), np.int64)
     vertex_labels[used] = fields.parts(points[used].astype(np.float32))
     vertex_labels[(vertex_labels == LEFT_EYE) | (vertex_labels == RIGHT_EYE)] = SKIN

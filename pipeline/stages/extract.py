@@ -127,7 +127,7 @@ class ExtractStage(Stage):
     """Extract the canonical surface (MISE + marching cubes) and its colour and detail normals from the model."""
 
     name = "extract"
-    version = 5
+    version = 6
     Settings = ExtractSettings
     section = "extract"
     inputs = ("codes",)

@@ -85,8 +85,10 @@ def test_compose_parts_splits_the_shell_cuts_the_eye_caps_and_adds_eyeballs():
     for eye in fields.eyeballs:
         f = parts.faces[faces[eye.part]]
         assert is_watertight(f - f.min())  # each eyeball is its own closed sphere
-        near = np.linalg.norm(skin_centroids - eye.centre, axis=1)
-        assert near.min() > eye.radius  # the skin over and around the eyeball is cut away
+        skin_points = points[np.unique(parts.faces[faces["skin"]])]
+        assert np.linalg.norm(skin_points - eye.centre, axis=1).min() > eye.radius  # no skin inside the eyeball
+        d = skin_points - eye.centre
+        assert not ((np.hypot(d[:, 0], d[:, 1]) < 0.15 * eye.radius) & (d[:, 2] > 0)).any()  # its front is open
     assert len(faces["left_eye"]) == len(faces["right_eye"])
     assert compose_parts(surface, _analytic_fields(labels_by_height=False)) is surface  # no part head: unchanged
 
@@ -201,3 +203,45 @@ def test_lid_border_is_laid_onto_the_eyeball_and_the_face_stays():
     far = np.linalg.norm(sheet[:, :2], axis=1) > 2.5 * radius
     np.testing.assert_array_equal(moved[far], sheet[far])  # the rest of the face does not move
     assert not np.shares_memory(moved, sheet)
+
+
+def test_an_eyeball_ahead_of_a_deep_set_face_moves_back_behind_the_lids():
+    """J(β) may put the eye ahead of the face: seated, its front lies just behind the lids, not out of them."""
+    from pipeline.build.parts import EYE_BEHIND_LID_M, EYE_MAX_BACK, seat_eyeball
+
+    scale = 6.0
+    radius = 0.0155 * scale
+    eye = Eyeball("left_eye", np.zeros(3), radius, 3, np.array([0.2, 0.3, 0.5]))
+    xs = np.linspace(-2 * radius, 2 * radius, 21)
+    gx, gy = np.meshgrid(xs, xs)
+
+    def sheet(z_m: float) -> np.ndarray:
+        return np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z_m * scale)], axis=1)
+
+    for lid_m in (0.008, 0.020):  # a face 8 mm in front of the eye centre (deep-set) and 20 mm (proud)
+        seated = seat_eyeball(eye, sheet(lid_m), scale)
+        front = seated.centre[2] + radius
+        assert front == pytest.approx((lid_m - EYE_BEHIND_LID_M) * scale)
+        np.testing.assert_array_equal(seated.centre[:2], eye.centre[:2])  # along the gaze axis only
+    far_back = seat_eyeball(eye, sheet(-0.010), scale)  # at most EYE_MAX_BACK radii back
+    assert far_back.centre[2] == pytest.approx(-EYE_MAX_BACK * radius)
+
+
+def test_skin_inside_an_eyeball_is_laid_onto_it_not_cut():
+    """Lids dipping into the eyeball drape over it: their vertices move onto the sphere; the rest stays."""
+    from pipeline.build.parts import LID_CLEARANCE, lids_onto_eyeball
+
+    radius = 0.09
+    eye = Eyeball("left_eye", np.array([0.1, 0.2, 0.3]), radius, 3, np.array([0.2, 0.3, 0.5]))
+    rng = np.random.default_rng(0)
+    points = eye.centre + rng.normal(size=(400, 3)) * radius
+    used = np.arange(0, 400, 2)  # every other vertex is on the skin
+    moved = lids_onto_eyeball(points, used, eye)
+    dist, before = np.linalg.norm(moved - eye.centre, axis=1), np.linalg.norm(points - eye.centre, axis=1)
+    inside_used = used[before[used] < radius * LID_CLEARANCE]
+    assert len(inside_used) > 20
+    np.testing.assert_allclose(dist[inside_used], radius * LID_CLEARANCE, rtol=1e-9)
+    direction = (moved[inside_used] - eye.centre) / dist[inside_used, None]
+    np.testing.assert_allclose(direction, (points[inside_used] - eye.centre) / before[inside_used, None], atol=1e-9)
+    rest = np.setdiff1d(np.arange(400), inside_used)
+    np.testing.assert_array_equal(moved[rest], points[rest])  # outside the sphere, or not skin
