@@ -52,9 +52,10 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
     record = report.document["scans"][0]
     fits = record.get("fits", {})
 
-    def seconds(key: str) -> float | None:
-        info = fits.get(key) or {}
-        value = info.get("seconds")
+    def seconds(key: str, part: str = "fit") -> float | None:
+        value = (fits.get(key) or {}).get("seconds")
+        if isinstance(value, dict):  # the GANHead rows: the eq. 16 fit, the wrap, everything
+            value = value.get(part)
         return round(float(value), 2) if isinstance(value, int | float) else None
 
     return {
@@ -63,6 +64,7 @@ def bench_fit(identity_seed: int = 1000, points: int = 30_000) -> dict[str, Any]
         "synth_s": round(synth_s, 2),
         "flame_fit_s": seconds("flame"),
         "ganhead_fit_s": seconds("ganhead"),
+        "wrap_s": seconds("ganhead", "wrap"),
         "scan_s": round(wall, 2),
         "scan_cpu_s": round(cpu, 2),
         "steps": f"{settings.fit.steps_geometry}+{settings.fit.steps_appearance}",

@@ -96,11 +96,11 @@ class FitConfig:
     lr_codes: float = 5e-3
     lr_flame: float = 1e-3
     optimize_flame: bool = True
-    near: int = 2000
-    uniform: int = 250
-    surface: int = 2000
-    surface_pool: int = 8000
-    eval_points: int = 4000
+    near: int = 1000
+    uniform: int = 125
+    surface: int = 1000
+    surface_pool: int = 4000
+    eval_points: int = 2000
     reg: float = 1e-3
     flame_prior: float = 0.1
     broyden_steps: int | None = None

@@ -55,7 +55,7 @@ class FitSettings(StageSettings):
         20_000, ge=100, le=2_000_000, description="Samples per set prepared from each scan (occupancy, surface)."
     )
     batch: int = Field(
-        2000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
+        1000, ge=16, le=100_000, description="Near-surface and surface samples per Adam step (uniform ones: 1/8)."
     )
     flame_iterations: int = Field(
         FLAME_FIT_ITERATIONS, ge=10, le=100_000, description="FLAME-layout fitting steps for scans without parameters."
