@@ -20,7 +20,9 @@ moved onto the scan, the way a registration tool finishes a template fit:
    weight follows its neighbours instead of staying behind as a dent, the gentle anchor
    `WRAP_ANCHOR` fades the offsets out over a centimetre where the scan shows nothing, and
    `WRAP_PIN` holds the explicit eyeballs and the lids the parts composer laid onto them (no
-   weight within `EYE_KEEP_M` of a sphere, full beyond `EYE_FREE_M`);
+   weight within `EYE_KEEP_M` of a sphere, full beyond `EYE_FREE_M`) and the bust's flat cut (no
+   weight within `CUT_KEEP_M` above the lowest skin, full beyond `CUT_FREE_M`: the scan ends
+   elsewhere, and its border would make the cut jagged);
 5. the offsets are turned back into the canonical space by J⁻¹ and applied; skin the scan pulled
    inside an eyeball's sphere goes back onto it (at the lids' clearance), so no eyeball shows
    through the skin around the lids.
@@ -53,6 +55,8 @@ WRAP_PIN = 1.0e4  # the pull on the eyeballs and on the lids resting on them
 WRAP_PASSES = 3
 EYE_KEEP_M = 0.002
 EYE_FREE_M = 0.006
+CUT_KEEP_M = 0.005  # skin this close above the bust's flat cut (the lowest skin) is pinned, fading out by
+CUT_FREE_M = 0.025
 CHUNK = 65_536
 
 
@@ -166,7 +170,8 @@ def wrap_to_scan(
     for eye in eyeballs or []:
         gap_m = (np.linalg.norm(points - eye.centre, axis=1) - eye.radius) / scale
         eye_weight = np.minimum(eye_weight, _ramp(gap_m, EYE_KEEP_M, EYE_FREE_M))
-    base = movable * eye_weight
+    height_m = (points[:, 1] - points[movable, 1].min()) / scale if movable.any() else np.zeros(len(points))
+    base = movable * eye_weight * _ramp(height_m, CUT_KEEP_M, CUT_FREE_M)  # the bust's flat cut stays flat
     anchor = WRAP_ANCHOR + WRAP_PIN * (1.0 - base)  # eyeballs and lids pinned, the rest gently held
     laplacian = _laplacian(faces, len(points))
     tree = cKDTree(np.asarray(samples.points, np.float64))

@@ -68,7 +68,8 @@ def test_the_surface_lands_on_the_scan_where_near_and_keeps_eyes_lids_and_far_pa
     after_m = np.asarray(model.frame.to_metres(wrapped.points.astype(np.float64))) - centre_m
     gap_mm = (np.linalg.norm(after_m, axis=1) - BALL_M) * 1000
     eye_gap_m = np.linalg.norm(skin_m - eye_centre_m, axis=1) - 0.012
-    free = (v[:, 2] > -0.6) & (eye_gap_m > 0.01)  # near the scan, away from the eyeball and the cliff to the back
+    height_m = skin_m[:, 1] - skin_m[:, 1].min()  # above the lowest skin, where a bust's flat cut lies
+    free = (v[:, 2] > -0.6) & (eye_gap_m > 0.01) & (height_m > 0.03)  # away from eyeball, cliff and cut
     assert np.abs(gap_mm[: len(v)][free]).max() < 0.5  # 3 mm → on the scan
     assert np.abs(gap_mm[: len(v)][free]).mean() < 0.15
     # what the scan does not show (farther than the reach) keeps the model's surface: it is not
@@ -78,6 +79,8 @@ def test_the_surface_lands_on_the_scan_where_near_and_keeps_eyes_lids_and_far_pa
     assert gap_mm[: len(v)][far].min() > 22.0
     moved_mm = np.linalg.norm(wrapped.points - surface.points, axis=1) / scale * 1000
     assert moved_mm[: len(v)][far].max() < 2.5
+    # the bust's cut stays where it was (the scan ends elsewhere; following its border would make it jagged)
+    assert moved_mm[: len(v)][height_m < 0.005].max() < 0.05
     # the eyeball never moves, nor do the lids resting on it (skin within 2 mm of its sphere)
     assert np.array_equal(wrapped.points[len(v) :], surface.points[len(v) :])
     lids = eye_gap_m < 0.002
