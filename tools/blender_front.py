@@ -2,7 +2,7 @@
 
 Run with Blender's Python (bpy 5.0.1, `.venv-blender`, made by `bash .ci/setup_blender.sh`):
 
-    .venv-blender/bin/python tools/blender_front.py OUT.png ASSET.usdc [ASSET.usdc ...] [--size 512]
+    .venv-blender/bin/python tools/blender_front.py OUT.png ASSET.usdc [ASSET.usdc ...] [--size 512] [--jaw RAD]
 
 Each asset is imported with the USD importer (UsdPreviewSurface materials, skeleton, blend
 shapes), framed on its head from the front (camera on +Z looking at the face; Blender's Z-up
@@ -38,13 +38,26 @@ def _strip(meshes: list, normal_maps: bool, authored_normals: bool) -> None:
                 bpy.ops.mesh.customdata_custom_splitnormals_clear()
 
 
+def _open_jaw(angle: float) -> None:
+    """Rotate every armature's jaw bone by ``angle`` radians about its local X axis (pose mode)."""
+    for arm in (o for o in bpy.context.scene.objects if o.type == "ARMATURE"):
+        bone = arm.pose.bones.get("jaw")
+        if bone is not None:
+            bone.rotation_mode = "XYZ"
+            bone.rotation_euler = (angle, 0.0, 0.0)
+
+
 def _render_one(
-    path: Path, size: int, samples: int, normal_maps: bool = True, authored_normals: bool = True
+    path: Path, size: int, samples: int, normal_maps: bool = True, authored_normals: bool = True, jaw: float = 0.0
 ) -> np.ndarray:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.wm.usd_import(filepath=str(path), import_usd_preview=True, import_skeletons=True)
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     _strip(meshes, normal_maps, authored_normals)
+    if jaw:
+        for obj in bpy.context.scene.objects:
+            obj.animation_data_clear()
+        _open_jaw(jaw)
     bpy.context.view_layer.update()
     corners = np.array([o.matrix_world @ Vector(c) for o in meshes for c in o.bound_box])
     lo, hi = corners.min(axis=0), corners.max(axis=0)
@@ -99,9 +112,10 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--clear-normals", action="store_true", help="Diagnostics: drop the meshes' authored normals after import."
     )
+    parser.add_argument("--jaw", type=float, default=0.0, help="Rotate the jaw bone by this many radians (pose mode).")
     args = parser.parse_args(argv)
     tiles = [
-        _render_one(p.resolve(), args.size, args.samples, not args.no_normal_map, not args.clear_normals)
+        _render_one(p.resolve(), args.size, args.samples, not args.no_normal_map, not args.clear_normals, args.jaw)
         for p in args.assets
     ]
     sheet = np.concatenate(tiles, axis=1)
