@@ -67,6 +67,7 @@ def project_scan(
     model_colors: np.ndarray,
     model_normals: np.ndarray,
     samples: ScanSamples,
+    color_distance: float = MAX_DISTANCE_M,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Colours and detail normals of canonical surface vertices taken from the scan.
 
@@ -77,6 +78,9 @@ def project_scan(
         model_colors: (V, 3) float the model's colours there, [0, 1].
         model_normals: (V, 3) float its detail normals (canonical space).
         samples: the scan's colour samples (`scan_samples`).
+        color_distance: metres from the scan up to which a vertex takes the scan's colour (normals:
+            always `MAX_DISTANCE_M`); a fitted surface laid onto the scan takes it farther, so what the
+            scan does not show (below its cut, inside the mouth) continues the scan's colours.
 
     Returns:
         (V, 3) float32 colours in [0, 1], (V, 3) float32 unit normals, and the fraction of vertices
@@ -111,7 +115,8 @@ def project_scan(
     canonical_n /= np.maximum(np.linalg.norm(canonical_n, axis=1, keepdims=True), 1e-12)
     near = dist[:, 0]
     alpha = np.clip((MAX_DISTANCE_M - near) / BLEND_M, 0.0, 1.0)[:, None]
-    colors = alpha * scan_rgb + (1.0 - alpha) * np.asarray(model_colors, np.float64)
+    alpha_rgb = np.clip((color_distance - near) / BLEND_M, 0.0, 1.0)[:, None]
+    colors = alpha_rgb * scan_rgb + (1.0 - alpha_rgb) * np.asarray(model_colors, np.float64)
     normals = alpha * canonical_n + (1.0 - alpha) * np.asarray(model_normals, np.float64)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    return colors.astype(np.float32), normals.astype(np.float32), float((alpha[:, 0] > 0.5).mean())
+    return colors.astype(np.float32), normals.astype(np.float32), float((alpha_rgb[:, 0] > 0.5).mean())

@@ -6,9 +6,10 @@ After the canonical surface is extracted from the fitted codes and split into pa
   ``model`` keeps the model's surface (the paper's);
 - the model's colour and detail normals are read at the (moved) vertices;
 - ``fit.albedo: scan`` replaces them by the scan's own where the scan is near
-  (`scan_albedo.project_scan`), except on the explicit eyeballs, whose sclera, iris and pupil the
-  fields paint sharp (the scan's eyes lie a little off them and would smear); ``model`` keeps T
-  and N (the paper's).
+  (`scan_albedo.project_scan`: within 4 mm, or `WRAPPED_COLOR_M` for a wrapped surface, whose
+  unseen parts, such as the bust below the scan's cut, then continue the scan's colours), except
+  on the explicit eyeballs, whose sclera, iris and pupil the fields paint sharp (the scan's eyes
+  lie a little off them and would smear); ``model`` keeps T and N (the paper's).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import numpy as np
 from pipeline.build.fields import AvatarFields
 from pipeline.build.scan_albedo import ScanSamples
 from pipeline.geometry.extract import Surface
+
+WRAPPED_COLOR_M = 0.03  # a wrapped surface takes the scan's colour this far from it (the rest: T's)
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,7 @@ def fitted_likeness(
         wrap: lay the surface onto the scan.
         albedo: take colours and detail normals from the scan.
     """
-    from pipeline.build.scan_albedo import project_scan
+    from pipeline.build.scan_albedo import MAX_DISTANCE_M, project_scan
     from pipeline.build.scan_wrap import wrap_to_scan
 
     facts: dict[str, Any] = {"surface": "model", "albedo": "model"}
@@ -95,8 +98,9 @@ def fitted_likeness(
     model_color, model_normal = fields.surface(surface.points)
     color, normal = model_color, model_normal
     if samples is not None and fit is not None and albedo:
+        reach = WRAPPED_COLOR_M if facts["surface"] == "scan" else MAX_DISTANCE_M
         color, normal, share = project_scan(
-            model, fit.betas, fit.expression, fit.pose, surface.points, model_color, model_normal, samples
+            model, fit.betas, fit.expression, fit.pose, surface.points, model_color, model_normal, samples, reach
         )
         eyes = _eyeball_vertices(surface)  # painted sharp by the fields; the scan's eyes would smear them
         color[eyes], normal[eyes] = np.asarray(model_color)[eyes], np.asarray(model_normal)[eyes]
