@@ -137,8 +137,15 @@ class Chromium:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait()
-        if self._profile is not None:
-            self._profile.cleanup()
+        if self._profile is not None:  # Chromium's helper processes may still be writing its profile
+            for attempt in range(5):
+                try:
+                    self._profile.cleanup()
+                    break
+                except OSError:
+                    time.sleep(0.2 * (attempt + 1))
+            else:
+                shutil.rmtree(self._profile.name, ignore_errors=True)
 
     # ------------------------------------------------------------------------------ protocol
 
