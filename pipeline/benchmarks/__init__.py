@@ -144,12 +144,13 @@ def speed_markdown(report: dict[str, Any]) -> str:
         f"{fmt(run.get('peak_rss_mib_per_worker_2w'))} MiB (2 workers) | goal 3 GB | |"
     )
     fit = r.get("fit") or {}
-    total = fit.get("scan_s")
+    flame_s, ganhead_s = fit.get("flame_fit_s"), fit.get("ganhead_fit_s")
+    both = None if flame_s is None or ganhead_s is None else round(flame_s + ganhead_s, 2)
     rows.append(
         f"| scan fit ({fmt(fit.get('steps'))} steps, {fmt(fit.get('threads'))} thread): wall s | FLAME-layout "
-        f"{fmt(fit.get('flame_fit_s'))}, GANHead {fmt(fit.get('ganhead_fit_s'))}, whole scan {fmt(total)} "
-        f"({fmt(fit.get('scan_cpu_s'))} CPU s) | goal 60 s | "
-        f"{'n/a' if total is None else format(total / 60.0, '.2f')}× |"
+        f"{fmt(flame_s)} + GANHead eq. 16 {fmt(ganhead_s)} = {fmt(both)}; then the wrap {fmt(fit.get('wrap_s'))}; "
+        f"the whole scan with extraction and metrics {fmt(fit.get('scan_s'))} ({fmt(fit.get('scan_cpu_s'))} CPU s) "
+        f"| goal: both fits ≤ 60 s | {'n/a' if both is None else format(both / 60.0, '.2f')}× |"
     )
     stages = [
         k[len("stage_") : -len("_s")]

@@ -45,14 +45,14 @@ def test_speed_table_states_each_figure_with_its_baseline():
                 "stage_bake_s": 1.5,
                 "stage_bake_cpu_s": 1.0,
             },
-            "fit": {"scan_s": 90.0, "steps": "150+150"},
+            "fit": {"scan_s": 120.0, "flame_fit_s": 15.0, "ganhead_fit_s": 75.0, "wrap_s": 20.0, "steps": "150+150"},
         },
     }
     table = speed_markdown(report)
     assert f"{report['machine']['cores']} cores" in table
     assert "| 48% |" in table and "80.0 GFLOP/s" in table  # the network against the same run's matmul
     assert "| 1.9× |" in table and "1 worker: 3.0" in table
-    assert "| 1.50× |" in table  # the fit against its 60 s goal
+    assert "| 1.50× |" in table and "= 90.0" in table  # both fits (FLAME-layout + eq. 16) against the 60 s goal
     assert "surface query: points/s (1 thread) | n/a" in table  # a bench that did not run says so
     assert "| | extract | bake | all |" in table  # per-stage wall and CPU seconds, and their sum
     assert "| wall | 2.5 | 1.5 | 4.00 |" in table and "| CPU | 2.25 | 1.0 | 3.25 |" in table
