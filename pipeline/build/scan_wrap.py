@@ -1,7 +1,7 @@
 """Fit mode keeps the scan's shape: the extracted surface laid onto the scan where it is near.
 
 The fitted codes give a surface that is close to the scan but smoother (the model's capacity:
-on held-out scans its face Chamfer was about 1.3× a FLAME-layout fit's). Studios fitting a scan
+on held-out scans its face Chamfer was 1.3–1.4× a FLAME-layout fit's). Studios fitting a scan
 want the scan's own face, so after extraction the canonical skin, hair and clothing vertices are
 moved onto the scan, the way a registration tool finishes a template fit:
 
