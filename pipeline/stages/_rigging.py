@@ -42,6 +42,25 @@ def rigid_joints(level: LodLevel) -> np.ndarray:
     return out
 
 
+def eye_joints_at_eyeballs(fields: AvatarFields, points: np.ndarray, rigid: np.ndarray | None) -> np.ndarray:
+    """J(β) (5, 3) metres, asset frame, with each eye joint moved to its explicit eyeball's centre.
+
+    The parts composer seats an eyeball behind the lids, up to about a centimetre from FLAME's eye
+    joint; at the joint an eye rotation would swing the eyeball around it instead of turning it
+    in place. The centre is the middle of the eyeball's bounding box at ``points`` (a LOD's
+    vertices, model frame; ``rigid`` from `rigid_joints`). Without eyeballs J(β) is unchanged.
+    """
+    joints = np.asarray(fields.joints, np.float64).copy()
+    if rigid is None:
+        return joints
+    for joint in EYE_JOINTS.values():
+        ball = np.asarray(points, np.float64)[rigid == joint]
+        if len(ball):
+            centre = 0.5 * (ball.min(axis=0) + ball.max(axis=0))
+            joints[joint] = np.asarray(fields.frame.to_metres(centre), np.float64)
+    return joints
+
+
 def mouth_skin(fields: AvatarFields, head: HeadModel) -> TemplateSkin | None:
     """The head model's mouth in the avatar's canonical pose and β (metres), for ``rig.mouth_weights: template``."""
     vertices = np.asarray(fields.frame.to_metres(np.asarray(fields.flame_vertices, np.float64)), np.float64)
@@ -98,7 +117,7 @@ def rig_lods(
     rigid: list[np.ndarray] | None = None,
     mouth: TemplateSkin | None = None,
 ) -> tuple[Skeleton, list[LodRig]]:
-    """Step 4: the skeleton at J(β) and, per LOD, skin weights, bind points and blendshapes.
+    """Step 4: the skeleton at J(β), eyes at the eyeballs' centres; per LOD skin weights, bind points, blendshapes.
 
     Args:
         fields: the avatar's fields (bases, rest joints).
@@ -111,7 +130,7 @@ def rig_lods(
     Returns:
         The `Skeleton` and one `LodRig` per LOD (asset frame, metres).
     """
-    skeleton = skeleton_from_joints(fields.joints)
+    skeleton = skeleton_from_joints(eye_joints_at_eyeballs(fields, lod_points[0], None if rigid is None else rigid[0]))
     rigs = []
     for k, points in enumerate(lod_points):
         canonical_m, bases = lod_bases(fields, points, chunk, None if rigid is None else rigid[k], mouth)

@@ -91,7 +91,7 @@ class RigStage(Stage):
     """Rig every LOD from the learned bases (skin weights, expression, pose and ARKit shapes) and assemble the asset."""
 
     name = "rig"
-    version = 5
+    version = 6
     Settings = RigSettings
     section = "rig"
     inputs = ("codes", "surface", "lods", "uvs", "textures")
