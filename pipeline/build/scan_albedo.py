@@ -11,10 +11,12 @@ colour and normal, with a soft transition over `BLEND_M`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 SCAN_SAMPLES = 400_000  # colour samples kept from a fitted scan
 SCAN_NEIGHBOURS = 4
@@ -36,6 +38,11 @@ class ScanSamples:
     points: np.ndarray
     colors: np.ndarray
     normals: np.ndarray
+
+    @functools.cached_property
+    def tree(self) -> cKDTree:
+        """A k-d tree of ``points`` (float64), built once for every query of these samples."""
+        return cKDTree(np.asarray(self.points, np.float64))
 
 
 def scan_samples(scan: object, count: int = SCAN_SAMPLES, seed: int = 0) -> ScanSamples:
@@ -86,8 +93,6 @@ def project_scan(
         (V, 3) float32 colours in [0, 1], (V, 3) float32 unit normals, and the fraction of vertices
         that took the scan's values.
     """
-    from scipy.spatial import cKDTree
-
     gm = model  # a GANHead
     subject = gm.subject(  # type: ignore[attr-defined]
         torch.as_tensor(betas, dtype=torch.float32)[None],
@@ -105,8 +110,7 @@ def project_scan(
         rotations.append(torch.stack(cols, dim=-1))  # canonical axis k → column k in the scan's pose
     posed_m = np.asarray(gm.frame.to_metres(torch.cat(posed).double().numpy()))  # type: ignore[attr-defined]
     rot = torch.cat(rotations).double().numpy()
-    tree = cKDTree(samples.points.astype(np.float64))
-    dist, idx = tree.query(posed_m, k=SCAN_NEIGHBOURS, workers=-1)
+    dist, idx = samples.tree.query(posed_m, k=SCAN_NEIGHBOURS, workers=-1)
     w = 1.0 / np.maximum(dist, 1e-5)
     w /= w.sum(axis=1, keepdims=True)
     scan_rgb = np.einsum("nk,nkc->nc", w, samples.colors[idx].astype(np.float64) / 255.0)

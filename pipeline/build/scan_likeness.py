@@ -57,14 +57,6 @@ class Likeness:
     facts: dict[str, Any]
 
 
-def _eyeball_vertices(surface: Surface) -> np.ndarray:
-    """(V,) bool: the vertices of the explicit eyeballs' faces."""
-    eye_ids = [i for i, name in enumerate(surface.part_names) if name.endswith("_eye")]
-    out = np.zeros(len(surface.points), bool)
-    out[np.asarray(surface.faces)[np.isin(surface.part_ids, eye_ids)].ravel()] = True
-    return out
-
-
 def fitted_likeness(
     model: object,
     fit: FittedPose | None,
@@ -87,7 +79,7 @@ def fitted_likeness(
         albedo: take colours and detail normals from the scan.
     """
     from pipeline.build.scan_albedo import MAX_DISTANCE_M, project_scan
-    from pipeline.build.scan_wrap import wrap_to_scan
+    from pipeline.build.scan_wrap import eyeball_vertices, wrap_to_scan
 
     facts: dict[str, Any] = {"surface": "model", "albedo": "model"}
     if samples is not None and fit is not None and wrap:
@@ -102,7 +94,7 @@ def fitted_likeness(
         color, normal, share = project_scan(
             model, fit.betas, fit.expression, fit.pose, surface.points, model_color, model_normal, samples, reach
         )
-        eyes = _eyeball_vertices(surface)  # painted sharp by the fields; the scan's eyes would smear them
+        eyes = eyeball_vertices(surface)  # painted sharp by the fields; the scan's eyes would smear them
         color[eyes], normal[eyes] = np.asarray(model_color)[eyes], np.asarray(model_normal)[eyes]
         facts.update(albedo="scan", scan_albedo_fraction=round(share, 4))
     return Likeness(

@@ -96,16 +96,21 @@ def _posed(model: object, x_c: torch.Tensor, subject: object) -> tuple[np.ndarra
     return posed_m, torch.cat(jac).double().numpy()
 
 
-def _laplacian(faces: np.ndarray, n_points: int):  # noqa: ANN202 - a scipy sparse matrix
-    """The uniform graph Laplacian D − A of a triangle mesh's edges (each edge once)."""
+def _laplacian(faces: np.ndarray):  # noqa: ANN202 - a scipy sparse matrix
+    """The uniform graph Laplacian D − A of a triangle mesh's edges (libigl's adjacency, each edge once)."""
+    import igl
     from scipy import sparse
 
-    f = np.asarray(faces, np.int64)
-    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
-    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
-    adj = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_points, n_points))
-    adj.data[:] = 1.0  # an edge shared by two faces counts once
+    adj = igl.adjacency_matrix(np.asarray(faces, np.int64)).astype(np.float64)
     return sparse.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
+
+
+def eyeball_vertices(surface: Surface) -> np.ndarray:
+    """(V,) bool: the vertices of the explicit eyeballs' faces (parts named ``*_eye``)."""
+    eye_ids = [i for i, name in enumerate(surface.part_names) if name.endswith("_eye")]
+    out = np.zeros(len(surface.points), bool)
+    out[np.asarray(surface.faces)[np.isin(surface.part_ids, eye_ids)].ravel()] = True
+    return out
 
 
 def _smooth_offsets(laplacian, weight: np.ndarray, target: np.ndarray, anchor: np.ndarray) -> np.ndarray:  # noqa: ANN001
@@ -155,17 +160,14 @@ def wrap_to_scan(
     Returns:
         (the surface with moved points, same faces and parts; what moved).
     """
-    from scipy.spatial import cKDTree
-
     gm = model
     scale = float(gm.frame.scale)  # type: ignore[attr-defined]
     points = np.asarray(surface.points, np.float64).copy()
     faces = np.asarray(surface.faces, np.int64)
-    names = surface.part_names
-    eye_ids = [i for i, n in enumerate(names) if n.endswith("_eye")]
+    eyes = eyeball_vertices(surface)
     movable = np.zeros(len(points), bool)
-    movable[faces[~np.isin(surface.part_ids, eye_ids)].ravel()] = True
-    movable[faces[np.isin(surface.part_ids, eye_ids)].ravel()] = False
+    movable[faces.ravel()] = True
+    movable &= ~eyes  # skin, hair and clothing
     eye_weight = np.ones(len(points))
     for eye in eyeballs or []:
         gap_m = (np.linalg.norm(points - eye.centre, axis=1) - eye.radius) / scale
@@ -173,8 +175,7 @@ def wrap_to_scan(
     height_m = (points[:, 1] - points[movable, 1].min()) / scale if movable.any() else np.zeros(len(points))
     base = movable * eye_weight * _ramp(height_m, CUT_KEEP_M, CUT_FREE_M)  # the bust's flat cut stays flat
     anchor = WRAP_ANCHOR + WRAP_PIN * (1.0 - base)  # eyeballs and lids pinned, the rest gently held
-    laplacian = _laplacian(faces, len(points))
-    tree = cKDTree(np.asarray(samples.points, np.float64))
+    laplacian = _laplacian(faces)
     scan_normals = np.asarray(samples.normals, np.float64)
     subject = gm.subject(  # type: ignore[attr-defined]
         torch.as_tensor(betas, dtype=torch.float32)[None],
@@ -190,7 +191,7 @@ def wrap_to_scan(
         n_c = vertex_normals(points, faces, dtype=np.float64)[idx]
         n_d = np.linalg.solve(np.transpose(jac, (0, 2, 1)), n_c[:, :, None])[:, :, 0]  # J⁻ᵀ n
         n_d /= np.maximum(np.linalg.norm(n_d, axis=1, keepdims=True), 1e-12)
-        dist, nb = tree.query(posed_m, k=WRAP_NEIGHBOURS, workers=-1)
+        dist, nb = samples.tree.query(posed_m, k=WRAP_NEIGHBOURS, workers=-1)
         w = 1.0 / np.maximum(dist, 1e-5)
         w /= w.sum(axis=1, keepdims=True)
         centre = np.einsum("nk,nkc->nc", w, np.asarray(samples.points, np.float64)[nb])
